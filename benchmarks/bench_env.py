@@ -11,12 +11,13 @@ the task's end) with
 
 reporting control periods per second, physics steps per second and the
 real-time factor (simulated seconds per wall second), plus the median planner
-call time. The issue's target is >= 20x real time for cube-palm with the planner
-in the loop at 50 Hz.
+call time. Issue 12's targets for cube-palm: >= 30x real time env-only (>= 100x on MuJoCo) and >= 20x
+with the Zenoh planner every period (50 Hz); the script prints each as met or MISSED.
 
 Usage::
 
     python benchmarks/bench_env.py [--task pivot-slide ...] [--repeats 5] [--json]
+        [--engine pybullet|mujoco]
 """
 
 from __future__ import annotations
@@ -26,16 +27,24 @@ import json
 import statistics
 import sys
 import time
+from typing import Literal, cast
 
 from sgenv.env import SharedGraspEnv, action_from_hfvc
 from sgenv.loop import PlannerInTheLoop, open_planner, run_episode
+from sgenv.physics import ENGINES
+from sgenv.sim import SimConfig
 from sgenv.tasks import get_task
 
-REAL_TIME_TARGET = 20.0  # x real time, issue "Speed"
+REAL_TIME_TARGET = 20.0  # x real time with the planner every period (issue 12)
+# x real time, physics and controller alone, per engine (issue 12)
+ENV_ONLY_TARGET = {"pybullet": 30.0, "mujoco": 100.0}
+Engine = Literal["pybullet", "mujoco"]  # SimConfig.engine (sgenv.physics.ENGINES)
 
 
-def _episode(task: str, planner) -> tuple[float, float, int, list[float], list]:
-    env = SharedGraspEnv(get_task(task).scene, task)
+def _episode(
+    task: str, planner, engine: Engine = "pybullet"
+) -> tuple[float, float, int, list[float], list]:
+    env = SharedGraspEnv(get_task(task).scene, task, sim_config=SimConfig(engine=engine))
     actions: list = []
 
     class Recorder(PlannerInTheLoop):
@@ -62,8 +71,8 @@ def _episode(task: str, planner) -> tuple[float, float, int, list[float], list]:
     return wall, sim_time, steps, plan_ms, actions
 
 
-def _env_only(task: str, actions: list) -> tuple[float, float, int]:
-    env = SharedGraspEnv(get_task(task).scene, task)
+def _env_only(task: str, actions: list, engine: Engine = "pybullet") -> tuple[float, float, int]:
+    env = SharedGraspEnv(get_task(task).scene, task, sim_config=SimConfig(engine=engine))
     t0 = time.perf_counter()
     env.reset(seed=0)
     for hfvc in actions:
@@ -74,7 +83,7 @@ def _env_only(task: str, actions: list) -> tuple[float, float, int]:
     return wall, sim_time, steps
 
 
-def run(tasks: list[str], repeats: int) -> list[dict]:
+def run(tasks: list[str], repeats: int, engine: Engine = "pybullet") -> list[dict]:
     results = []
     for task in tasks:
         per_case: dict[str, list[tuple[float, float, int, list[float]]]] = {
@@ -85,14 +94,16 @@ def run(tasks: list[str], repeats: int) -> list[dict]:
         for case, spec in (("local", "local"), ("zenoh", None)):
             with open_planner(spec) as planner:
                 run_episode(
-                    SharedGraspEnv(get_task(task).scene, task), planner, steps=2
+                    SharedGraspEnv(get_task(task).scene, task, sim_config=SimConfig(engine=engine)),
+                    planner,
+                    steps=2,
                 )  # warm the path
                 for _ in range(repeats):
-                    wall, sim_time, steps, plan_ms, actions = _episode(task, planner)
+                    wall, sim_time, steps, plan_ms, actions = _episode(task, planner, engine)
                     per_case[case].append((wall, sim_time, steps, plan_ms))
         env_runs = []
         for _ in range(repeats):
-            wall, sim_time, steps = _env_only(task, actions)
+            wall, sim_time, steps = _env_only(task, actions, engine)
             env_runs.append((wall, sim_time, steps, []))
         per_case = {"env-only": env_runs, **per_case}
         for case, runs in per_case.items():
@@ -103,6 +114,7 @@ def run(tasks: list[str], repeats: int) -> list[dict]:
             results.append(
                 {
                     "task": task,
+                    "engine": engine,
                     "case": case,
                     "repeats": repeats,
                     "periods": steps,
@@ -124,11 +136,18 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    parser.add_argument(
+        "--engine", choices=ENGINES, default="pybullet", help="physics engine (docs/engines.md)"
+    )
     args = parser.parse_args(argv)
     if args.repeats < 1:
         print("bench_env: --repeats must be >= 1", file=sys.stderr)
         return 2
-    results = run(args.task or ["pivot-slide", "finger-slide", "finger-pivot"], args.repeats)
+    results = run(
+        args.task or ["pivot-slide", "finger-slide", "finger-pivot"],
+        args.repeats,
+        cast(Engine, args.engine),
+    )
     if args.json:
         print(json.dumps(results, indent=2))
         return 0
@@ -143,9 +162,20 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['task']:<14}{r['case']:<10}{r['periods_per_s']:>10.0f}{r['physics_steps_per_s']:>10.0f}"
             f"{r['real_time_factor']:>13.2f}{f'{lo:.2f}..{hi:.2f}':>14}{ms:>9}"
         )
-    print(
-        f"target: >= {REAL_TIME_TARGET:g}x real time (cube-palm pivot-slide, planner in the loop at 50 Hz)"
-    )
+    for r in results:
+        if r["task"] != "pivot-slide" or r["case"] not in ("env-only", "zenoh"):
+            continue
+        target = ENV_ONLY_TARGET[r["engine"]] if r["case"] == "env-only" else REAL_TIME_TARGET
+        verdict = "met" if r["real_time_factor"] >= target else "MISSED"
+        what = (
+            "physics and controller alone"
+            if r["case"] == "env-only"
+            else "Zenoh planner every period"
+        )
+        print(
+            f"cube-palm pivot-slide ({r['engine']}), {what}: {r['real_time_factor']:.1f}x real time "
+            f"(target >= {target:g}x: {verdict})"
+        )
     return 0
 
 

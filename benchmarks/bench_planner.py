@@ -69,6 +69,19 @@ def largest_group() -> ContactSystem:
     )
 
 
+#: The issue-12 targets of the in-process figures (s), and of the fresh process.
+TARGET_CUBE_PALM = 0.25e-3
+TARGET_SCENE = 0.15e-3
+TARGET_REPLAN = 0.1e-3
+TARGET_PROCESS = 1.0
+
+
+def _verdict(t: float, target: float) -> str:
+    """``"<= target met"`` or ``"<= target MISSED"`` (the target in ms below 1 s)."""
+    shown = f"{target:g} s" if target >= 1.0 else f"{target * 1e3:g} ms"
+    return f"<= {shown:8s} {'met' if t <= target else 'MISSED'}"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=200)
@@ -76,6 +89,7 @@ def main() -> None:
     args = parser.parse_args()
     compile_kernels()  # in-process figures are of the compiled kernels
 
+    print(f"load average (uptime): {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     print(f"{'benchmark':48s} {'median':>12s}   target")
     for name in example_names():
         scene = load_scene(name)
@@ -85,8 +99,9 @@ def main() -> None:
             select(scene)
 
         t = median_time(cold, args.repeats)
-        target = "0.25 ms" if name == "cube-palm" else "0.15 ms"
-        print(f"{'Algorithm 1 (select, cold) ' + name:48s} {t * 1e3:10.3f} ms   <= {target}")
+        target = TARGET_CUBE_PALM if name == "cube-palm" else TARGET_SCENE
+        label = "Algorithm 1 (select, cold) " + name
+        print(f"{label:48s} {t * 1e3:10.3f} ms   {_verdict(t, target)}")
         # More distinct hand poses than the cache keeps: every call is a new pose.
         moved = [_moved(scene, 0.0002 * k) for k in range(4 * GROUP_CACHE_SIZE)]
         state = {"k": 0}
@@ -96,7 +111,8 @@ def main() -> None:
             select(moved[state["k"]])
 
         t = median_time(replan, args.repeats)
-        print(f"{'  replan after a pose change ' + name:48s} {t * 1e3:10.3f} ms   <= 0.1 ms")
+        label = "  replan after a pose change " + name
+        print(f"{label:48s} {t * 1e3:10.3f} ms   {_verdict(t, TARGET_REPLAN)}")
         t = median_time(lambda scene=scene: select(scene), args.repeats)
         print(f"{'  the same request again ' + name:48s} {t * 1e3:10.3f} ms")
 
@@ -127,10 +143,9 @@ def main() -> None:
         t0 = time.perf_counter()
         subprocess.run(cmd, check=True, capture_output=True)
         samples.append(time.perf_counter() - t0)
-    print(
-        f"{'planner-service select cube-palm --json (process)':48s} "
-        f"{statistics.median(samples):10.3f} s    <= 1.0 s"
-    )
+    t = statistics.median(samples)
+    label = "planner-service select cube-palm --json (process)"
+    print(f"{label:48s} {t:10.3f} s    {_verdict(t, TARGET_PROCESS)}")
     env = dict(os.environ, PLANNER_SERVICE_JIT="eager")
     samples = []
     for _ in range(args.process_repeats):

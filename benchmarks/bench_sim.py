@@ -41,11 +41,12 @@ import pybullet
 from planner_service.core.hfvc import Hfvc
 from planner_service.core.scene import load_scene
 from sgenv.control import DEFAULT_CONTROL_PERIOD, HybridForceVelocityController, execute
-from sgenv.sim import SharedGraspSim
+from sgenv.sim import SharedGraspSim, SimConfig
 
 REAL_TIME_TARGET = 20.0  # x real time, issue "Speed"
 SLIDE_SPEED = 0.02  # m/s, sideways hand speed of the benchmark command
 SETTLE_SECONDS = 0.2  # initial press before timing
+CONFIG = SimConfig()  # the engine under test (--engine; default pybullet)
 
 
 def _commands(scene) -> tuple[Hfvc, Hfvc]:
@@ -62,7 +63,7 @@ def _commands(scene) -> tuple[Hfvc, Hfvc]:
 
 
 def _prepared(scene) -> tuple[SharedGraspSim, HybridForceVelocityController, Hfvc]:
-    sim = SharedGraspSim(scene)
+    sim = SharedGraspSim(scene, CONFIG)
     ctl = HybridForceVelocityController.for_sim(sim)
     press, slide = _commands(scene)
     execute(sim, ctl, press, SETTLE_SECONDS)
@@ -71,10 +72,16 @@ def _prepared(scene) -> tuple[SharedGraspSim, HybridForceVelocityController, Hfv
 
 def bench_physics(scene, steps: int) -> float:
     sim, _, _ = _prepared(scene)
-    client = sim.pybullet_ids["client"]
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        pybullet.stepSimulation(physicsClientId=client)
+    if sim.engine == "pybullet":
+        client = sim.pybullet_ids["client"]
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            pybullet.stepSimulation(physicsClientId=client)
+    else:  # the engine's bare step (MuJoCo: mj_step after setting the hand's velocity)
+        world_step = sim.world.step
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            world_step()
     elapsed = time.perf_counter() - t0
     sim.close()
     return steps / elapsed
@@ -175,6 +182,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--seconds", type=float, default=2.0, help="simulated seconds per repeat")
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument(
+        "--engine", choices=["pybullet", "mujoco"], default="pybullet", help="physics engine"
+    )
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
     parser.add_argument(
         "--breakdown", action="store_true", help="also time the parts of one step (us per step)"
@@ -184,6 +194,11 @@ def main(argv: list[str] | None = None) -> int:
         print("bench_sim: --seconds must be > 0 and --repeats >= 1", file=sys.stderr)
         return 2
     names = args.scene or ["cube-palm", "finger-slide"]
+    global CONFIG
+    CONFIG = SimConfig(engine=args.engine)
+    if args.breakdown and args.engine != "pybullet":
+        print("bench_sim: --breakdown times PyBullet's parts (engine pybullet only)", file=sys.stderr)
+        return 2
     results = run(names, args.seconds, args.repeats)
     breakdown = {}
     if args.breakdown:

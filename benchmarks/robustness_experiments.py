@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from contextlib import nullcontext
 from pathlib import Path
@@ -24,7 +25,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "docs" / "robustness-data"
 FIGURES = ROOT / "docs" / "figures"
-CASES = ("cube-palm-x-velocity", "finger-slide-positions", "cube-palm-six-modes")
+CASES = (
+    "cube-palm-x-velocity",
+    "finger-slide-positions",
+    "cube-palm-six-modes",
+    "cube-palm-rough-x-velocity",
+)
 
 
 def _pool(workers: int | None):
@@ -41,14 +47,48 @@ def _write(name: str, doc: dict) -> None:
     (DATA / f"{name}.json").write_text(json.dumps(doc, indent=1) + "\n")
 
 
+def _merge(old: dict, new: dict, order: list[str]) -> dict:
+    """``old`` with the fields of ``new`` (a run of some of the case's fields) replaced."""
+    fields = new["perturbations"]
+    out = dict(old)
+    out["perturbations"] = [f for f in order if f in fields or f in old["perturbations"]]
+    out["ranges"] = {**old["ranges"], **new["ranges"]}
+    out["spearman"] = {**old["spearman"], **new["spearman"]}
+    by_label = {m["label"]: m for m in new["modes"]}
+    modes = []
+    for m in old["modes"]:
+        n = by_label[m["label"]]
+        m = dict(m)
+        for key in ("break_away", "holds", "kept_mean"):
+            m[key] = {**m[key], **{f: n[key][f] for f in fields}}
+        m["censored"] = [f for f in out["perturbations"] if f in (
+            set(m["censored"]) - set(fields)) | set(n["censored"])]
+        modes.append(m)
+    out["modes"] = modes
+    return out
+
+
 def robustness(args: argparse.Namespace) -> None:
+    """Every case with all its fields, or with --fields only those (merged into the stored
+    result of the case's other fields)."""
+    import dataclasses
+
     from sgenv.robustness import load_case, run_robustness
 
     for name in args.cases or CASES:
         t0 = time.perf_counter()
+        case = load_case(name)
+        order = [p.field for p in case.perturbations]
+        if args.fields:
+            case = dataclasses.replace(
+                case, perturbations=tuple(p for p in case.perturbations if p.field in args.fields)
+            )
         with _pool(args.workers) as pool:
-            result = run_robustness(load_case(name), executor=pool)
+            result = run_robustness(case, executor=pool)
         doc = result.to_dict()
+        path = DATA / f"robustness-{name}.json"
+        if args.fields and path.exists():
+            doc = _merge(json.loads(path.read_text()), doc, order)
         _write(f"robustness-{name}", doc)
         print(f"{name}: {time.perf_counter() - t0:.0f} s, spearman {doc['spearman']}")
         for m in doc["modes"]:
@@ -214,6 +254,17 @@ def tables(args: argparse.Namespace) -> None:
             + " | ".join(_f(d["spearman"][f], ".2f") for f in fields)
             + " |"
         )
+        from sgenv.robustness import spearman
+
+        phi_c = [math.inf if m["phi_c"] is None else m["phi_c"] for m in d["modes"]]
+        print(
+            "| Spearman ρ(Φ_c, break-away) | | | | | "
+            + " | ".join(
+                _f(spearman(phi_c, [m["break_away"][f] for m in d["modes"]]), ".2f")
+                for f in fields
+            )
+            + " |"
+        )
     docs = [
         json.loads((DATA / f"robustness-{n}.json").read_text())
         for n in CASES
@@ -231,10 +282,19 @@ def tables(args: argparse.Namespace) -> None:
             )
             for f in fields
         }
+        pooled_c = {
+            f: spearman(
+                [math.inf if m["phi_c"] is None else m["phi_c"] for d in docs for m in d["modes"]],
+                [m["break_away"][f] for d in docs for m in d["modes"]],
+            )
+            for f in fields
+        }
         n = sum(len(d["modes"]) for d in docs)
         print(
             f"\nPooled over the {n} plans of the {len(docs)} cases: "
-            + ", ".join(f"ρ({f}) = {_f(r, '.2f')}" for f, r in pooled.items())
+            + ", ".join(f"ρ(Ψ, {f}) = {_f(r, '.2f')}" for f, r in pooled.items())
+            + "; "
+            + ", ".join(f"ρ(Φ_c, {f}) = {_f(r, '.2f')}" for f, r in pooled_c.items())
         )
     path = DATA / "gravity-margin.json"
     if path.exists():
@@ -279,8 +339,10 @@ def tables(args: argparse.Namespace) -> None:
         print("|---|---|---|---|---|---|")
         for r in d["rows"]:
             fails = ", ".join(f"{v} {k}" for k, v in r["failures"].items()) or "–"
+            scene = r.get("scene", "")
+            task = r["task"] + (f" on {scene}" if "(" in scene else "")
             print(
-                f"| {r['task']} | {r['baseline']} | {r['successes']}/{r['trials']} | {100 * r['success_rate']:.0f} % | "
+                f"| {task} | {r['baseline']} | {r['successes']}/{r['trials']} | {100 * r['success_rate']:.0f} % | "
                 f"[{100 * r['ci95'][0]:.1f}, {100 * r['ci95'][1]:.1f}] % | {fails} |"
             )
 
@@ -294,6 +356,7 @@ def main() -> None:
     )
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--cases", nargs="*")
+    parser.add_argument("--fields", nargs="*", help="robustness: run only these fields (merged)")
     parser.add_argument("--grid", type=int, default=9)
     parser.add_argument("--samples", type=int, default=100)
     parser.add_argument("--steps", type=int, default=21)

@@ -4,6 +4,7 @@
 control_period: 0.02          # s: one HFVC action is held this long (50 Hz)
 contact_gap: 0.0005           # m: an environment feature this close to its table is a contact
 sim:                          # sgenv.sim.SimConfig
+  engine: pybullet            # or mujoco (the mujoco extra; docs/engines.md)
   time_step: 0.001            # s, physics step
   solver_iterations: 50       # PyBullet solver iterations per step
   contact_stiffness: 100000.0 # N/m per contact point

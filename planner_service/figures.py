@@ -9,6 +9,9 @@ the feasible-parameter map.
 
 * :func:`plot_scene` — the object, the contacts with their inward normals and friction
   cones, the hand frame H (``planner-service plot SCENE --kind scene``);
+* :func:`plot_frames` — the frames W, O, H, inward normals and left tangents, the
+  lever arms of the environment contacts and their velocity rows (``--kind frames``,
+  docs/scenes.md);
 * :func:`plot_cones` — ``C_e``, ``C_h`` and ``C_m = C_e ∩ C_h`` of a mode in the scaled
   wrench space (Figs. 3–4; ``--kind cones``);
 * :func:`plot_projection` — the projections onto the force-controlled subspace, the
@@ -50,6 +53,7 @@ __all__ = [
     "figure_format",
     "plot_cones",
     "plot_disturbance_polar",
+    "plot_frames",
     "plot_optimization_trace",
     "plot_parameter_map",
     "plot_projection",
@@ -361,6 +365,142 @@ def plot_scene(scene: Scene, path: str | os.PathLike[str], *, mode: str | None =
         Line2D([], [], color="#d62728", label="hand frame H ($x_H$, $y_H$)"),
     ]
     fig.legend(handles=handles, loc="outside lower center", ncols=2, fontsize=9, frameon=False)
+    _save(fig, path)
+
+
+# ----------------------------------------------------------------------- frames
+def _point_rows(scene: Scene, point_w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Lever arm ``r`` (in H) of a W point from H's origin and the rows on ``v_O`` of
+    that object point's velocity along x_H and y_H: ``v + ω ẑ × r``."""
+    r = scene.hand.rotation.T @ (np.asarray(point_w, dtype=float) - np.asarray(scene.hand.position))
+    return r, np.array([1.0, 0.0, -r[1]]), np.array([0.0, 1.0, r[0]])
+
+
+def _row_text(row: np.ndarray) -> str:
+    return "[" + ", ".join(f"{x + 0.0:.4g}" for x in row) + ", 0, 0, 0]"
+
+
+def plot_frames(scene: Scene, path: str | os.PathLike[str]) -> None:
+    """Draw the frames and sign conventions of a scene (docs/scenes.md).
+
+    W, the object frame O (the box centre), the hand frame H; each contact's inward
+    normal ``n`` and left tangent ``t_L = ẑ × n`` (the direction in which the object
+    slides, relative to the table or to the hand, in mode letter ``l``); the lever arm
+    ``r`` from H's origin to each environment contact and, beside the drawing, the
+    rows on ``V = [v_O; v_H]`` of that object point's velocity along x_H and y_H
+    (``v + ω ẑ × r``), and the scene's goal ``G V = b``.
+
+    Parameters
+    ----------
+    scene : Scene
+    path : path-like
+        ``.png``, ``.svg`` or ``.pdf``.
+
+    Raises
+    ------
+    ValueError
+        If the suffix of ``path`` is not supported.
+    """
+    from matplotlib.patches import Polygon
+
+    figure_format(path)
+    R = scene.hand.rotation
+    env_p = scene.environment_positions.reshape(-1, 2)
+    env_n = scene.environment_normals.reshape(-1, 2)
+    hand_p = scene.hand.apply(scene.hand_positions.reshape(-1, 2)).reshape(-1, 2)
+    hand_n = scene.hand_normals.reshape(-1, 2) @ R.T
+    o_h = np.asarray(scene.hand.position, dtype=float)
+    points = np.vstack((env_p, hand_p, o_h[None, :], np.zeros((1, 2))))
+    if scene.object is not None:
+        w, h = scene.object.size
+        corners = scene.object.pose.apply(np.array([[-w, -h], [w, -h], [w, h], [-w, h]]) / 2)
+        points = np.vstack((points, corners))
+    extent = float(max(np.ptp(points[:, 0]), np.ptp(points[:, 1]), 1e-3))
+    glyph = 0.22 * extent
+
+    fig = _new_figure(11.5, 6.8)
+    ax, side = fig.subplots(1, 2, width_ratios=(1.3, 1.0))
+    if scene.object is not None:
+        ax.add_patch(
+            Polygon(corners, closed=True, facecolor=_COLOURS["object"], edgecolor="black", lw=1.2)
+        )
+
+    def arrow(start: np.ndarray, vec: np.ndarray, colour: str, style: str = "-|>", **kw: Any):
+        ax.annotate(
+            "",
+            xy=_xy(start + vec),
+            xytext=_xy(start),
+            arrowprops={"arrowstyle": style, "color": colour, "lw": 1.8, **kw},
+        )
+
+    def frame(origin: np.ndarray, rot: np.ndarray, name: str, colour: str, size: float) -> None:
+        for k, axis in enumerate(("x", "y")):
+            arrow(origin, size * rot[:, k], colour, "->")
+            at = origin + 1.12 * size * rot[:, k] + 0.1 * size * rot[:, 1 - k] * (1 - 2 * k)
+            ax.text(*_xy(at), f"${axis}_{name}$", color=colour, ha="center", va="center")
+        ax.plot(*origin, "o", color=colour, ms=4)
+        ax.text(*_xy(origin - 0.16 * size * (rot[:, 0] + rot[:, 1])), name, color=colour,
+                ha="center", va="center", fontsize=11, fontweight="bold")
+
+    frame(np.zeros(2), np.eye(2), "W", "black", 0.6 * glyph)
+    if scene.object is not None:
+        frame(np.asarray(scene.object.pose.position), scene.object.pose.rotation, "O", "#9467bd",
+              0.45 * glyph)
+    frame(o_h, R, "H", "#d62728", 0.7 * glyph)
+
+    tags = _contact_tags(len(env_p), len(hand_p))
+    k = 0
+    for group, ps, ns in (("env", env_p, env_n), ("hand", hand_p, hand_n)):
+        colour = _COLOURS[group]
+        for p, n in zip(ps, ns, strict=True):
+            t = np.array([-n[1], n[0]])
+            arrow(p, 0.55 * glyph * n, colour)
+            arrow(p, 0.55 * glyph * t, colour, "-|>", ls="--")
+            ax.plot(*p, "o", color=colour, ms=6, mec="black", mew=0.6)
+            ax.text(*_xy(p + 0.45 * glyph * n - 0.12 * glyph * t), "n", color=colour,
+                    ha="center", va="center")
+            ax.text(*_xy(p + 0.45 * glyph * t + 0.1 * glyph * n), "$t_L$", color=colour,
+                    ha="center", va="center")
+            ax.text(*_xy(p - 0.3 * glyph * n - 0.25 * glyph * t), tags[k], color=colour,
+                    ha="center", va="center", fontweight="bold")
+            k += 1
+    # lever arms from H's origin to the environment contacts
+    lines = ["velocity rows of the object point at each", "environment contact (v_O in H):"]
+    for i, p in enumerate(env_p):
+        r, row_x, row_y = _point_rows(scene, p)
+        ax.plot(*zip(o_h, p, strict=True), ls=":", color=_COLOURS["grey"], lw=1.2)
+        ax.text(*_xy(o_h + 0.55 * (p - o_h)), f"$r_{{e{i + 1}}}$", color=_COLOURS["grey"],
+                ha="center", va="bottom")
+        lines += [
+            f"e{i + 1}: r = ({r[0]:.4g}, {r[1]:.4g}) m in H",
+            f"  along x_H: {_row_text(row_x)}",
+            f"  along y_H: {_row_text(row_y)}",
+        ]
+    lines += ["", "v_point = v + ω ẑ × r = (v_x − ω r_y, v_y + ω r_x)", ""]
+    if scene.goal is not None:
+        lines.append("goal G V = b, V = [v_O; v_H] in H:")
+        for row, b in zip(scene.goal.G, scene.goal.b, strict=True):
+            lines.append("  [" + ", ".join(f"{x + 0.0:.4g}" for x in row) + f"] · V = {b:g}")
+    lines += [
+        "",
+        "n: unit normal INTO the object",
+        "t_L = ẑ × n: the object slides along t_L",
+        "  in letter l (left), against it in r (right),",
+        "  relative to the table (e) or the hand (h)",
+        "W world, O object (box centre), H hand",
+    ]
+    side.axis("off")
+    note = side.text(0.0, 1.0, "\n".join(lines), va="top", ha="left", fontsize=9.5,
+                     family="monospace", transform=side.transAxes)
+    note.set_in_layout(False)  # the side panel is only a text block: keep the plot's labels
+    pad = 0.25 * extent
+    ax.set_xlim(points[:, 0].min() - pad, points[:, 0].max() + pad)
+    ax.set_ylim(points[:, 1].min() - pad, points[:, 1].max() + pad)
+    ax.set_aspect("equal")
+    ax.grid(True, alpha=0.3)
+    ax.set_xlabel("x in W (m)")
+    ax.set_ylabel("y in W (m)")
+    fig.suptitle(f"{scene.name}: frames, inward normals n, left tangents $t_L$")
     _save(fig, path)
 
 

@@ -17,6 +17,13 @@ resets with :func:`~sgenv.perturbation.trial_seed` ``(s, k)``, as ``sgenv trials
     least-squares ``V*`` of ``N_m V = 0`` and the HFVC's velocity command (unique where
     the contacts and the command pin the hand), its hand part ``v_H``.
 
+Scenes. A task runs on its task file's scene, for a task of :data:`TASK_PARAMETERS` at
+other values of that scene's parameters (docs/method.md §8 names): ``cube-push`` on a
+rougher table (μ_e = 0.4 instead of the cube-palm scene's 0.25), where ranking the
+solved modes by Φ_g and by Ψ picks different modes (the slide llff, Φ_g 0.161 but
+Φ_c 0.086, against the pivot sfff, Ψ 0.107). The planner and the simulation both see
+that scene; every controller runs on it alike.
+
 Per task and baseline: the success rate with its Wilson 95 % interval
 (:func:`sgenv.trials.wilson_interval`), the mean agreement and the failures by reason
 (:class:`sgenv.trials.TrialsSummary`).
@@ -42,18 +49,24 @@ from sgenv.trials import TrialRow, TrialsSummary
 __all__ = [
     "BASELINES",
     "BASELINE_TASKS",
+    "TASK_PARAMETERS",
     "BaselinesResult",
     "PhiGOnlyPlanner",
     "PositionControlPlanner",
     "baseline_planner",
     "hand_twist",
     "run_baselines",
+    "task_scene",
 ]
 
 #: The controllers compared, in report order.
 BASELINES = ("position", "phi_g_only", "planner")
 #: The tasks of the comparison (issue 11 part 6).
-BASELINE_TASKS = ("pivot-slide", "finger-pivot", "step-crawl", "cube-flip")
+BASELINE_TASKS = ("pivot-slide", "finger-pivot", "step-crawl", "cube-flip", "cube-push")
+#: Scene parameters a task runs at instead of its scene file's values (module docstring).
+TASK_PARAMETERS: dict[str, dict[str, float]] = {
+    "cube-push": {"env.0.friction": 0.4, "env.1.friction": 0.4},  # a rubber-like table
+}
 #: Trials per submitted chunk (a trial costs 0.1 s .. a few s for the cube flip).
 CHUNK_SIZE = 2
 
@@ -121,6 +134,35 @@ def baseline_planner(name: str) -> LocalPlanner:
 
 
 _PLANNERS: dict[str, LocalPlanner] = {}  # this process's planners, by baseline
+_SCENES: dict[str, Any] = {}  # this process's task scenes, by task
+
+
+def task_scene(task: str) -> Any:
+    """The scene ``task`` runs on: its task file's scene at :data:`TASK_PARAMETERS` ``[task]``."""
+    scene = _SCENES.get(task)
+    if scene is None:
+        from planner_service.core.parameters import ParameterSpace
+        from planner_service.core.scene import load_scene
+        from sgenv.tasks import load_task
+
+        scene = load_scene(load_task(task).scene)
+        params = TASK_PARAMETERS.get(task)
+        if params:
+            space = ParameterSpace.of(scene, list(params), field="TASK_PARAMETERS")
+            scene = space.scene_at(list(params.values()))
+        scene = _SCENES.setdefault(task, scene)
+    return scene
+
+
+def scene_label(task: str) -> str:
+    """The scene's name, with the parameters of :data:`TASK_PARAMETERS` if any."""
+    from sgenv.tasks import load_task
+
+    name = load_task(task).scene
+    params = TASK_PARAMETERS.get(task)
+    if not params:
+        return name
+    return f"{name} ({', '.join(f'{k}={v:g}' for k, v in params.items())})"
 
 
 @dataclass(frozen=True)
@@ -138,7 +180,9 @@ def _run(randomization: Randomization, seed: int, job: _Job) -> TrialRow:
         job.baseline, baseline_planner(job.baseline)
     )
     values = randomization.draw_values(seed, job.trial)
-    env = SharedGraspEnv(None, job.task, perturbation=randomization.draw(seed, job.trial))
+    env = SharedGraspEnv(
+        task_scene(job.task), job.task, perturbation=randomization.draw(seed, job.trial)
+    )
     reset_seed = trial_seed(seed, job.trial)
     try:
         result = run_episode(env, planner, seed=reset_seed)
@@ -170,6 +214,7 @@ class BaselinesResult:
             rows.append(
                 {
                     "task": task,
+                    "scene": d["scene"],
                     "baseline": baseline,
                     "trials": d["trials"],
                     "successes": d["successes"],
@@ -219,5 +264,5 @@ def run_baselines(
             mine = tuple(
                 r for j, r in zip(jobs, rows, strict=True) if j.task == t and j.baseline == b
             )
-            out.append((task.name, b, TrialsSummary(task.name, task.scene, None, mine)))
+            out.append((task.name, b, TrialsSummary(task.name, scene_label(t), None, mine)))
     return BaselinesResult(rand.source, seed, tuple(out))

@@ -54,7 +54,7 @@ from planner_service.core.local import Planner
 from planner_service.core.scene import Scene, scene_to_dict
 from planner_service.core.wrench_stamping import Candidate
 from planner_service.service.messages import MessageError, PlanRequest, decode, encode
-from planner_service.service.transport import check_key, zenoh_config
+from planner_service.service.transport import check_key, zenoh_config, zenoh_error_text
 from sgenv import control
 from sgenv.control import DEFAULT_CONTROL_PERIOD, HybridForceVelocityController
 from sgenv.geometry import DEFAULT_CONTACT_GAP, current_scene, expand_mode, object_pose_from_hand
@@ -230,7 +230,7 @@ class SimRobotServer:
         except zenoh.ZError as exc:
             where = ", ".join(self.listen or self.connect) or "(no endpoint)"
             raise BridgeError(
-                f"bridge: cannot open a Zenoh {self.mode} session on {where}: {exc}"
+                f"bridge: cannot open a Zenoh {self.mode} session on {where}: {zenoh_error_text(exc)}"
             ) from None
         s = self._session
         self._publisher = s.declare_publisher(self.keys["state"], encoding=JSON_ENCODING)

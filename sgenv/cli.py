@@ -11,7 +11,8 @@
     sgenv trials pivot-slide --trials 100 --workers 2  # Monte-Carlo trials, perturbed physics
     sgenv robustness cube-palm-x-velocity --plot f.png  # Psi against simulated break-away sizes
     sgenv baselines pivot-slide --trials 20       # position control / Phi_g only / planner
-    sgenv tasks
+    sgenv tasks --verbose                             # targets, time limits, goal rows
+    sgenv run my-box.yaml                             # no bundled task: one inferred from the goal
 
 Bad input (scene, task, flag, unreachable planner, unreadable log) prints one
 line ``error: ...`` on stderr and exits with code 2. ``run`` exits 1 when the
@@ -29,7 +30,7 @@ import os
 import signal
 import sys
 import threading
-from typing import Any, NoReturn
+from typing import Any, NoReturn, cast
 
 import typer
 
@@ -89,18 +90,52 @@ def _fmt(x: float | None, spec: str = ".4f") -> str:
 
 
 def _make_env(
-    scene: str, task: str | None, config: str | None, render_mode: str | None = None
+    scene: str,
+    task: str | None,
+    config: str | None,
+    render_mode: str | None = None,
+    *,
+    note: Any = None,
+    engine: str | None = None,
 ) -> Any:
+    """The env of ``scene`` and ``task``; without ``--task`` the scene's default task, or,
+    when no bundled task runs on the scene, one inferred from its goal
+    (:func:`sgenv.tasks.task_for_scene`), announced by ``note(text)``."""
     from planner_service.core.scene import load_scene
     from sgenv.config import load_settings
     from sgenv.env import SharedGraspEnv
+    from sgenv.tasks import task_for_scene
 
     try:
         settings = load_settings(config)
+        if engine is not None:  # --engine over the settings file's sim.engine
+            if engine not in ("pybullet", "mujoco"):
+                _fail(f"--engine: must be pybullet or mujoco, got {engine!r}")
+            import dataclasses
+
+            from sgenv.physics import Engine
+
+            sim = dataclasses.replace(settings.sim, engine=cast(Engine, engine))
+            settings = dataclasses.replace(settings, sim=sim)
         s = load_scene(scene)
-        return SharedGraspEnv(s, task, **settings.env_kwargs(), render_mode=render_mode)
+        chosen: Any = task
+        if task is None:
+            chosen, motion = task_for_scene(s)
+            if motion is not None and note is not None:
+                note(f"task inferred from the goal: {chosen.description} (sgenv tasks --verbose)")
+        return SharedGraspEnv(s, chosen, **settings.env_kwargs(), render_mode=render_mode)
     except ValueError as exc:  # SceneError, SimBuildError, TaskError, ConfigError
         _fail(str(exc))
+
+
+def _check_outputs(*flags: tuple[str, str | None]) -> None:
+    """Fail (one line, exit 2) before any work when an output flag's file cannot be
+    written (:func:`planner_service.cli.output.check_output_path`); missing folders are made."""
+    from planner_service.cli.output import check_output_path
+
+    for flag, path in flags:
+        if path is not None:
+            check_output_path(flag, path)
 
 
 # ------------------------------------------------------------------------- run
@@ -133,18 +168,64 @@ def _loop_options(
     return source, fixed
 
 
-_HEADER = (
-    f"{'step':>4} {'t (s)':>6} {'planned':>8} {'realized':>8} {'ok':>3} {'psi':>7} "
-    f"{'fx':>7} {'fy':>7} {'tau':>8} {'progress':>9} {'plan ms':>8}"
+#: Unit of a stage's progress by its end condition (``None``: no end condition, seconds).
+_PROGRESS_UNITS = {"object_angle": "rad", "hand_angle": "rad", "displacement": "m", None: "s"}
+#: What ``--seed`` draws (the noise of the settings file, off by default).
+SEED_HELP = (
+    "Reset seed: draws the wrist-sensor noise and the initial object-pose noise "
+    "(sim.sensor_noise, sim.object_pose_noise in the --config file, see configs/env.yaml). "
+    "Both are 0 by default, so the seed changes nothing unless a settings file turns them on."
 )
+
+
+def _progress_unit(task: Any) -> str:
+    """The unit of the progress column: one for all stages, else ``"rad|m"`` (legend says)."""
+    units = sorted({_PROGRESS_UNITS[s.until.kind if s.until else None] for s in task.stages})
+    return "|".join(units)
+
+
+def _table_header(task: Any) -> tuple[str, str]:
+    """The per-step table's header (units in brackets) and its one-line legend."""
+    unit = _progress_unit(task)
+    header = (
+        f"{'step':>4} {'t [s]':>6} {'planned':>8} {'realized':>8} {'ok':>3} {'psi [rad]':>9} "
+        f"{'fx [N]':>7} {'fy [N]':>7} {'tau [N·m]':>9} {f'progress [{unit}]':>14} {'plan [ms]':>9}"
+    )
+    targets = ", ".join(
+        f"{s.name} {s.until.amount:g} {_PROGRESS_UNITS[s.until.kind]}"
+        if s.until is not None
+        else (
+            f"{s.name} {s.duration:g} s" if s.duration is not None else f"{s.name} {s.steps} steps"
+        )
+        for s in task.stages
+    )
+    legend = (
+        "legend: planned/realized: contact mode (environment contacts, then hand; s separates, "
+        "f fixed, l/r slides left/right); ok: realized as planned; psi: the plan's stability "
+        "margin Ψ ('-': no plan); fx fy tau: wrist wrench on the hand in H; progress: of the "
+        f"stage towards its target ({targets}); plan: planner time"
+    )
+    return header, legend
+
+
+#: Under a table that printed a margin of +inf (docs/method.md §5, §7).
+INF_FOOTNOTE = (
+    "+inf: unbounded margin (Φ_c = +∞: no other compatible mode; Φ_g = +∞: the mode's cone "
+    "has no facet; Ψ = min(Φ_g, Φ_c))"
+)
+_printed_inf: list[bool] = []  # a +inf was printed in this command's table
 
 
 def _print_record(r: Any) -> None:
     w = r.hand_wrench
     ok = "-" if r.planned_mode is None else ("yes" if r.agrees else "NO")
+    # the loop records an unbounded margin of a plan as None (JSON null)
+    psi = math.inf if r.planned_mode is not None and r.psi is None else r.psi
+    if psi is not None and math.isinf(psi) and not _printed_inf:
+        _printed_inf.append(True)
     print(
-        f"{r.step:>4} {r.time:>6.2f} {r.planned_mode or '-':>8} {r.realized_mode:>8} {ok:>3} {_fmt(r.psi):>7} "
-        f"{w[0]:>7.2f} {w[1]:>7.2f} {w[2]:>8.4f} {r.progress:>9.4f} {r.plan_ms:>8.2f}",
+        f"{r.step:>4} {r.time:>6.2f} {r.planned_mode or '-':>8} {r.realized_mode:>8} {ok:>3} {_fmt(psi):>9} "
+        f"{w[0]:>7.2f} {w[1]:>7.2f} {w[2]:>9.4f} {r.progress:>14.4f} {r.plan_ms:>9.2f}",
         flush=True,
     )
 
@@ -176,7 +257,11 @@ DASK_TIMEOUT_OPTION = typer.Option(
 def run(
     scene: str = typer.Argument(..., help="Bundled scene name or scene file."),
     task: str | None = typer.Option(
-        None, "--task", "-t", help="Task (default: the scene's). See `sgenv tasks`."
+        None,
+        "--task",
+        "-t",
+        help="Task name or file (default: the scene's bundled task; on a scene without one, a task "
+        "inferred from its goal, printed first). See `sgenv tasks --verbose`.",
     ),
     planner: str | None = typer.Option(
         None,
@@ -188,7 +273,7 @@ def run(
     steps: int | None = typer.Option(
         None, "--steps", "-n", help="Run at most N control periods (the task may end sooner)."
     ),
-    seed: int = typer.Option(0, "--seed", "-s", help="Reset seed."),
+    seed: int = typer.Option(0, "--seed", "-s", help=SEED_HELP),
     replan_every: int = typer.Option(
         1,
         "--replan-every",
@@ -238,6 +323,12 @@ def run(
         help="Object pose the planner uses: truth (the simulator's) or hand (estimated from the hand's motion "
         "and the planned modes). Default: the settings file's pose_source (truth).",
     ),
+    engine: str | None = typer.Option(
+        None,
+        "--engine",
+        help="Physics engine: pybullet or mujoco (the mujoco extra). Default: the settings "
+        "file's sim.engine (pybullet).",
+    ),
     as_json: bool = typer.Option(
         False,
         "--json",
@@ -250,7 +341,8 @@ def run(
     With ``--json`` stdout is exactly one line, ``{"scene", "task", "seed", "success",
     "reason", "periods", "agreement", "stages": [{"name", "success", "periods",
     "agreement"}], "sim_time_s", "wall_time_s"}``, and the exit code is 0 whether or
-    not the task succeeded (2 on bad input, as always).
+    not the task succeeded (2 on bad input, as always); a task inferred from the goal is
+    announced on stderr then.
     """
     quiet = quiet or as_json
     _imports()
@@ -279,7 +371,19 @@ def run(
             check_video_path(video)
         except VideoError as exc:
             _fail(f"--video: {exc}")
-    env = _make_env(scene, task, config, render_mode="rgb_array" if video is not None else None)
+    _check_outputs(("--log", log), ("--video", video))
+    _printed_inf.clear()
+    inferred: list[str] = []  # "task inferred from the goal: ..." (no --task, no bundled task)
+    env = _make_env(
+        scene,
+        task,
+        config,
+        render_mode="rgb_array" if video is not None else None,
+        note=inferred.append,
+        engine=engine,
+    )
+    if inferred and quiet:  # else the first line of the table says it
+        print(inferred[0], file=sys.stderr if as_json else sys.stdout, flush=True)
     pose_source, fixed_mode = _loop_options(env, config, pose_source, mode)
     recorder = None
     if video is not None:
@@ -299,9 +403,12 @@ def run(
                 if planner is None and zenoh_config is None:
                     description = f"{EMBEDDED} ({description})"
                 if not quiet:
-                    print(f"{env.initial_scene.name} / {env.task.name}: {env.task.description}")
+                    what = inferred[0] if inferred else env.task.description
+                    print(f"{env.initial_scene.name} / {env.task.name}: {what}")
                     print(f"planner: {description}")
-                    print(_HEADER)
+                    header, legend = _table_header(env.task)
+                    print(header)
+                    print(legend)
                 result = run_episode(
                     recorder or env,
                     chosen,
@@ -336,6 +443,8 @@ def run(
 
         print(json.dumps(result.summary()))
         return
+    if _printed_inf:
+        print(INF_FOOTNOTE)
     agreement = result.agreement()
     rest = max(0, result.steps - 1)
     agree = sum(r.agrees for r in result.records[1:])
@@ -441,6 +550,7 @@ def trials(
     finally:
         env.close()
     if log_dir is not None:
+        _check_outputs(("--log-dir", os.path.join(log_dir, "trial-0000.mcap")))
         try:
             os.makedirs(log_dir, exist_ok=True)
         except OSError as exc:
@@ -552,6 +662,7 @@ def robustness(
             figure_format(plot)
         except ValueError as exc:
             _fail(f"--plot: {exc}")
+    _check_outputs(("--plot", plot))
     try:
         data = rb.case_document(target)
         if goal is not None:
@@ -605,6 +716,7 @@ def robustness(
         f"{'plan':28s} {'psi':>7s} {'phi_g':>7s} {'phi_c':>7s} {'dm_g N':>7s}  "
         + "  ".join(f"{f:>22s}" for f in fields)
     )
+    unbounded = lambda x: math.inf if x is None else x  # noqa: E731 - JSON null: +inf
     for m in doc["modes"]:
         cells = []
         for f in fields:
@@ -615,7 +727,8 @@ def robustness(
                 )
             )
         print(
-            f"{m['label']:28s} {_fmt(m['psi'])} {_fmt(m['phi_g'])} {_fmt(m['phi_c'])} {_fmt(m['disturbance_margin'], '7.2f')}  "
+            f"{m['label']:28s} {_fmt(unbounded(m['psi'])):>7} {_fmt(unbounded(m['phi_g'])):>7} "
+            f"{_fmt(unbounded(m['phi_c'])):>7} {_fmt(m['disturbance_margin'], '7.2f'):>7}  "
             + "  ".join(cells)
         )
     print(
@@ -623,6 +736,8 @@ def robustness(
         + ", ".join(f"{f} {_fmt(r, '.3f')}" for f, r in doc["spearman"].items())
     )
     print("(+: still held at the largest size; break-away sizes are |value - nominal|)")
+    if any(m[k] is None for m in doc["modes"] for k in ("psi", "phi_g", "phi_c")):
+        print(INF_FOOTNOTE)
     if plot is not None:
         print(f"figure: {plot}")
 
@@ -631,7 +746,7 @@ def robustness(
 @app.command()
 def baselines(
     tasks: list[str] | None = typer.Argument(
-        None, help="Tasks (default: pivot-slide finger-pivot step-crawl cube-flip)."
+        None, help="Tasks (default: pivot-slide finger-pivot step-crawl cube-flip cube-push)."
     ),
     n_trials: int = typer.Option(20, "--trials", "-n", help="Trials per task and baseline."),
     seed: int = typer.Option(
@@ -705,18 +820,99 @@ def baselines(
 
 
 # ---------------------------------------------------------------------- tasks
+def _row_text(row: Any) -> str:
+    """One goal row of a task file, as written (e.g. ``object_rotation 0.5 rad/s``)."""
+    key = row.template
+    if key in ("object_still", "hand_still"):
+        return f"{key} (3 rows)"
+    if key == "row":
+        return f"row {[float(g) for g in row.row]} = {row.b:g}" + (
+            f" ({row.frame})" if row.frame else ""
+        )
+    value = getattr(row, key)
+    if key.endswith("rotation"):
+        return f"{key} {value:g} rad/s"
+    point = "" if row.point is None else f" at {row.point}"
+    return f"{key} {value:g} m/s along {row.direction}{point} ({row.frame or 'hand'})"
+
+
+def _targets(task: Any, control_period: float) -> tuple[str, str]:
+    """A task's stage targets and time limits, e.g. ``("0.3 rad", "1.2 s")``."""
+
+    units = {_PROGRESS_UNITS[s.until.kind] for s in task.stages if s.until is not None}
+    one = len(units) == 1
+
+    def target(s: Any) -> str:
+        if s.until is None:
+            return "-"
+        return f"{s.until.target:.3g}" + ("" if one else f" {_PROGRESS_UNITS[s.until.kind]}")
+
+    return (
+        ", ".join(target(s) for s in task.stages) + (f" {units.pop()}" if one else ""),
+        ", ".join(f"{s.duration_s(control_period):.3g}" for s in task.stages) + " s",
+    )
+
+
 @app.command()
-def tasks() -> None:
-    """List the bundled tasks (configs/tasks/*.yaml): name, scene, stages, description."""
-    from sgenv.tasks import load_task, task_names
+def tasks(
+    verbose: bool = typer.Option(
+        False, "--verbose", "-v", help="Each stage's goal rows, end condition and time limit."
+    ),
+) -> None:
+    """List the bundled tasks (configs/tasks/*.yaml): scene, stages, targets, time limits.
+
+    A scene no bundled task runs on gets a task inferred from its goal (``sgenv run
+    SCENE``); ``--verbose`` says how, and what the goal must fix.
+    """
+    _imports()
+    from sgenv import tasks as tk
+    from sgenv.config import load_settings
 
     try:
-        found = [load_task(name) for name in task_names()]
+        found = [tk.load_task(name) for name in tk.task_names()]
+        period = load_settings(None).control_period  # stages given in steps without step_duration
     except ValueError as exc:  # a broken bundled task file
         _fail(str(exc))
+    print(
+        f"{'task':<13} {'scene':<13} {'stages':<26} {'target per stage':<32} "
+        f"{'time limit':<22} goal rows"
+    )
     for t in found:
         stages = ", ".join(s.name for s in t.stages)
-        print(f"{t.name:<14} scene {t.scene:<13} stages {stages:<20} {t.description}")
+        target, limit = _targets(t, period)
+        rows = " | ".join(", ".join(r.template for r in s.rows) for s in t.stages)
+        print(f"{t.name:<13} {t.scene:<13} {stages:<26} {target:<32} {limit:<22} {rows}")
+        if not verbose:
+            continue
+        print(f"  {t.description}")
+        for s in t.stages:
+            print(f"  stage {s.name}: goal: {'; '.join(_row_text(r) for r in s.rows)}")
+            until = "its time budget has passed" if s.until is None else s.until.describe()
+            print(f"    done when: {until}; time limit {s.duration_s(period):.4g} s")
+        c, f = t.success, t.failure
+        success = ["held at the end" if c.held else "not required to be held"]
+        if c.object_angle is not None:
+            success.append(f"turned {c.object_angle[0]:g} +- {c.object_angle[1]:g} rad")
+        if c.displacement is not None:
+            success.append(f"moved {c.displacement[0]:g} +- {c.displacement[2]:g} m")
+        if c.min_agreement is not None:
+            success.append(f"agreement >= {c.min_agreement:g}")
+        tilted = (
+            "" if f.tilted is None else f", turned outside [{f.tilted[0]:g}, {f.tilted[1]:g}] rad"
+        )
+        print(f"  success: {', '.join(success)}; failure: dropped for {f.dropped} periods{tilted}")
+    print()
+    print(
+        "targets: rad for object/hand angles, m for the object centre's displacement; "
+        "a stage with a target ends when it is reached while the object is held, and the "
+        "episode is truncated at the stage's time limit."
+    )
+    print(
+        "other scenes (`sgenv run SCENE` on a scene no task above runs on): a task is inferred "
+        f"from the scene's goal: target = the goal's rate x {tk.INFERRED_NOMINAL_DURATION:g} s, "
+        f"time limit {tk.INFERRED_TIME_MARGIN:g} x {tk.INFERRED_NOMINAL_DURATION:g} s"
+        + (f"; {tk.INFERRED_REQUIREMENT}" if verbose else " (--verbose: what the goal needs)")
+    )
 
 
 # --------------------------------------------------------------------- bridge
@@ -737,7 +933,7 @@ def bridge(
         "--zenoh-config",
         help="Zenoh JSON5 file (TLS, auth, mode/endpoints; docs/security.md); --listen wins.",
     ),
-    seed: int = typer.Option(0, "--seed", "-s", help="Reset seed of the simulation."),
+    seed: int = typer.Option(0, "--seed", "-s", help=SEED_HELP),
     config: str | None = typer.Option(
         None, "--config", "-c", help="Settings file (configs/env.yaml)."
     ),
@@ -823,7 +1019,10 @@ def bridge(
 def replay(
     log: str = typer.Argument(..., help="MCAP episode log written by `sgenv run --log`."),
     plot: str | None = typer.Option(
-        None, "--plot", help="Write wrenches/modes/margins over time to this PNG."
+        None,
+        "--plot",
+        help="Write the episode's figure (wrenches, contact forces, modes, margins, object path) "
+        "to this PNG, SVG or PDF.",
     ),
     csv_file: str | None = typer.Option(
         None,
@@ -838,6 +1037,14 @@ def replay(
     _imports()
     from sgenv import replay as rp
 
+    _check_outputs(("--plot", plot), ("--csv", csv_file))
+    if plot is not None:
+        from planner_service.figures import figure_format
+
+        try:
+            figure_format(plot)
+        except ValueError as exc:
+            _fail(f"--plot: {exc}".replace("--plot: path: ", "--plot: "))
     try:
         ep = rp.load_episode(log)
     except rp.ReplayError as exc:
@@ -849,6 +1056,7 @@ def replay(
         state += f", {len(ep.damaged)} damaged chunk(s) skipped"
     print(f"log: {log} ({state}; read {ep.readable()})")
     print(f"episode: {s['scene']} / {s['task']}, seed {s['seed']}, planner {s['planner']}")
+    print(f"perturbation: {rp.perturbation_line(s['perturbation'])}")
     print(
         f"steps: {s['steps']} ({s['sim_time_s']:.2f} s simulated), plan requests: {s['plan_requests']}"
     )
@@ -901,6 +1109,9 @@ def replay(
 
 def main() -> None:
     """Entry point of the ``sgenv`` command (usage errors: one line, exit 2)."""
+    from planner_service.core._jit import print_compile_notice
+
+    print_compile_notice()  # first: the planner's imports may compile (PLANNER_SERVICE_JIT=eager)
     from planner_service.cli.output import run_app
 
     run_app(app)

@@ -89,11 +89,17 @@ class ControlGains:
         Time constant of the first-order low-pass on the wrist sensor (s); 0 = none.
     max_force_speed : float
         Norm limit of the force loop's scaled speed (m/s).
+    force_direction_error : float
+        rad: a force-direction error (sgenv.perturbation): the force target ``eta_af``
+        turned by this angle in the plane of the first two force-controlled rows
+        (counter-clockwise from row 1 towards row 2) before the loop tracks it; no
+        effect when ``n_af < 2`` (a 1-D force target has no direction to turn).
     """
 
     force_gain: float = 1.0e-3
     sensor_time_constant: float = 0.002
     max_force_speed: float = 0.1
+    force_direction_error: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("force_gain", "sensor_time_constant", "max_force_speed"):
@@ -102,6 +108,9 @@ class ControlGains:
                 raise ValueError(
                     f"ControlGains.{name}: must be a finite number >= 0, got {value!r}"
                 )
+        turn = self.force_direction_error
+        if not (isinstance(turn, (int, float)) and math.isfinite(turn)):
+            raise ValueError(f"ControlGains.force_direction_error: must be finite, got {turn!r}")
 
 
 class HybridForceVelocityController:
@@ -176,9 +185,12 @@ class HybridForceVelocityController:
         if command is not self._cached_command:
             self._cached_command = command
             self._rows = tuple(tuple(float(v) for v in row) for row in command.R_a)
-            self._targets = tuple(float(v) for v in command.eta_af) + tuple(
-                float(v) for v in command.omega_av
-            )
+            eta = [float(v) for v in command.eta_af]
+            turn = self.gains.force_direction_error
+            if turn and len(eta) >= 2:  # ControlGains.force_direction_error
+                c, s = math.cos(turn), math.sin(turn)
+                eta[0], eta[1] = c * eta[0] - s * eta[1], s * eta[0] + c * eta[1]
+            self._targets = tuple(eta) + tuple(float(v) for v in command.omega_av)
         rows, n_af = self._rows, command.n_af
         u = list(self._targets)  # [eta_af (becomes u_f); omega_av]
         if n_af:
@@ -228,8 +240,12 @@ def execute(
         a state costs a contact query).
     """
     steps = max(1, int(round(period / sim.time_step)))
+    step, update, wrench = sim.step, controller.update, sim.hand_wrench_tuple  # bound once
+    if record is None:
+        for _ in range(steps):
+            step(update(command, wrench()))
+        return sim.state()
     for _ in range(steps):
-        sim.step(controller.update(command, sim.hand_wrench_tuple()))
-        if record is not None:
-            record.append(sim.state())
+        step(update(command, wrench()))
+        record.append(sim.state())
     return sim.state()

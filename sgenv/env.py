@@ -130,6 +130,7 @@ _MIN_SINGULAR_VALUE = 1e-3
 # An R_a orthonormal within this (max |R R^T - I|) is used as given (the planner's
 # are, to round-off), so the executed command is exactly the planner's.
 _ORTHONORMAL_AS_IS = 1e-12
+_EYE3 = np.eye(3)
 
 _OBS_VECTORS = ("hand_pose", "hand_twist", "hand_wrench", "object_pose", "object_twist")
 
@@ -204,7 +205,7 @@ def _vector(action: Mapping[str, Any], key: str, shape: tuple[int, ...]) -> np.n
         ) from None
     if value.shape != shape:
         raise ValueError(f"action.{key}: expected shape {shape}, got {value.shape}")
-    if not np.all(np.isfinite(value)):
+    if not np.isfinite(value).all():  # the method, not np.all: a parse per control period
         raise ValueError(f"action.{key}: must be finite, got {value.tolist()}")
     return value
 
@@ -235,7 +236,7 @@ def parse_action(action: Any, characteristic_length: float) -> Hfvc:
     if extra:
         raise ValueError(f"action.{extra[0]}: unknown field (expected {', '.join(ACTION_KEYS)})")
     R = _vector(action, "R_a", (3, 3))
-    if np.max(np.abs(R)) > 1.0 + 1e-9:
+    if np.abs(R).max() > 1.0 + 1e-9:
         raise ValueError(
             f"action.R_a: entries must be in [-1, 1], got max |R_a| = {np.max(np.abs(R)):.4g}"
         )
@@ -252,19 +253,21 @@ def parse_action(action: Any, characteristic_length: float) -> Hfvc:
         raise ValueError(f"action.n_af: expected an integer 0..3, got {n_af}")
     omega = _vector(action, "omega_av", (3,))
     eta = _vector(action, "eta_af", (3,))
-    if np.max(np.abs(omega)) > MAX_SCALED_SPEED:
+    if np.abs(omega).max() > MAX_SCALED_SPEED:
         raise ValueError(
             f"action.omega_av: |value| must be <= {MAX_SCALED_SPEED:g} m/s, got {omega.tolist()}"
         )
-    if np.max(np.abs(eta)) > MAX_FORCE:
+    if np.abs(eta).max() > MAX_FORCE:
         raise ValueError(f"action.eta_af: |value| must be <= {MAX_FORCE:g} N, got {eta.tolist()}")
-    if float(np.max(np.abs(R @ R.T - np.eye(3)))) > _ORTHONORMAL_AS_IS:
+    if float(np.abs(R @ R.T - _EYE3).max()) > _ORTHONORMAL_AS_IS:
         u, s, vt = np.linalg.svd(R)
         if s[-1] < _MIN_SINGULAR_VALUE:
             raise ValueError(f"action.R_a: must be full rank (smallest singular value {s[-1]:.3g})")
         R = u @ vt
-    return Hfvc.from_action(
-        {"R_a": R, "n_af": n_af, "omega_av": omega, "eta_af": eta}, characteristic_length
+    # checked above (R_a orthonormal within _ORTHONORMAL_AS_IS, far inside Hfvc's
+    # ORTHONORMAL_TOLERANCE): Hfvc.from_action's checks would repeat these
+    return Hfvc.from_scaled(
+        R, n_af, omega[: 3 - n_af], eta[:n_af], characteristic_length, validate=False
     )
 
 

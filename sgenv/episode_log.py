@@ -44,6 +44,7 @@ complete file for other MCAP readers.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import math
@@ -287,6 +288,10 @@ class EpisodeLogger:
             "seed": seed,
             "planner": planner,
             "sgenv_version": sgenv.__version__,
+            # every field of the simulation's perturbation (sgenv.perturbation), or None
+            "perturbation": None
+            if getattr(env, "perturbation", None) is None
+            else dataclasses.asdict(env.perturbation),
         }
         self.writer.write(
             EpisodeInfo(event="start", **self._header),

@@ -26,9 +26,15 @@ _MARGINS = (
 _UNITS = {
     "external_force_y": "N along gravity",
     "sensor_rotation": "rad, ±",
+    "force_direction_error": "rad, ±",
     "table_friction_scale": "scale of μ_e, ±",
     "hand_friction_scale": "scale of μ_h, ±",
 }
+
+
+# fields whose sizes are angles (rad), comparable with the margins: drawn with the line
+# margin = break-away (for force_direction_error, Φ_c is the predicted break-away)
+_ANGLES = ("sensor_rotation", "force_direction_error")
 
 
 def plot_break_away(documents: Sequence[dict[str, Any]], path: str | os.PathLike[str]) -> None:
@@ -89,6 +95,10 @@ def plot_break_away(documents: Sequence[dict[str, Any]], path: str | os.PathLike
             if top:
                 ax.set_xlim(-0.05 * top, 1.2 * top)
                 ax.axvline(top, color="#999999", lw=0.8, ls="--")
+                if field in _ANGLES:  # sizes in rad: a margin predicts the size it equals
+                    ylim = ax.get_ylim()
+                    ax.plot([0, top], [0, top], color="#d62728", lw=0.6, ls=":")
+                    ax.set_ylim(ylim)
         rho = [d["spearman"].get(field) for d in documents if field in d["spearman"]]
         shown = ", ".join("–" if r is None else f"{r:.2f}" for r in rho)
         ax.set_title(f"{field}\nSpearman ρ(Ψ, break-away): {shown}", fontsize=8)
@@ -109,6 +119,8 @@ def plot_break_away(documents: Sequence[dict[str, Any]], path: str | os.PathLike
     axes[0].plot(
         [], [], color="#999999", lw=0.8, ls="--", label="largest size tried (→: held there)"
     )
+    if any(f in _ANGLES for f in fields):
+        axes[0].plot([], [], color="#d62728", lw=0.6, ls=":", label="margin = break-away (rad)")
     axes[0].legend(fontsize=7, loc="best")
     _save(fig, path)
 

@@ -26,6 +26,7 @@ from typing import Annotated, Any, Literal
 import msgspec
 import numpy as np
 
+from planner_service.core.errors import shadow_struct
 from planner_service.core.hfvc import ORTHONORMAL_TOLERANCE, Hfvc
 from planner_service.core.modes import ModeLetter
 from planner_service.core.scene import Doc, Finite, NonNegative, Positive, SceneDoc
@@ -37,6 +38,7 @@ from planner_service.service.messages import (
     Wire,
     message,
 )
+from sgenv.perturbation import SimPerturbation
 
 POSE3 = Annotated[Vec3, msgspec.Meta(description="(x, y, angle): m, m, rad, in W")]
 STAMP = Annotated[int, msgspec.Meta(ge=0)]  # ns since the UNIX epoch (or since the robot's start)
@@ -296,6 +298,18 @@ class EpisodeInfo(Message):
         Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] | None,
         msgspec.Meta(
             description="end: fraction of periods after the first with planned == realized"
+        ),
+    ] = None
+    perturbation: Annotated[
+        dict[str, Any] | None,
+        Wire(
+            Annotated[
+                shadow_struct(SimPerturbation) | None,
+                msgspec.Meta(
+                    description="every field of the simulation's SimPerturbation "
+                    "(sgenv/perturbation.py); null: the nominal physics"
+                ),
+            ]
         ),
     ] = None
 

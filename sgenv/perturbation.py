@@ -43,7 +43,15 @@ Fields (defaults: nominal; every field has declared bounds)
     s: the wrist sensor reports the reading of this long ago (whole physics steps).
 ``sensor_rotation``
     rad: the wrist sensor's force axes turned from H's (a misaligned mount): the force
-    loop applies its force target turned by ``-sensor_rotation``, a force-direction error.
+    loop applies its force target turned by ``-sensor_rotation``. It turns the whole
+    measured wrench; a plan whose force loop holds the normal force only sees its
+    normal force change.
+``force_direction_error``
+    rad: the HFVC's force target ``eta_af`` turned by this angle in its force-controlled
+    plane (the first two rows of ``R_a``, scaled units; docs/method.md §7) before the
+    force loop tracks it -- the error Φ_c measures: the angle the force direction may
+    turn before another mode's cone projection is reached. No effect on a plan with
+    ``n_af < 2`` (:class:`sgenv.control.ControlGains`).
 ``force_gain_scale``
     Factor on the force loop's admittance ``force_gain``: its bandwidth k_f k scales
     with it (:mod:`sgenv.control`).
@@ -94,8 +102,10 @@ from planner_service.core.errors import (
 from planner_service.core.planar import rotation
 from planner_service.core.scene import BoxObject, Pose, Scene
 from planner_service.core.yaml_files import YamlFileError, parse_yaml
-from sgenv.control import ControlGains
-from sgenv.sim import SimConfig, SimDisturbance
+
+if typing.TYPE_CHECKING:  # imported where used: the declaration stays free of pybullet
+    from sgenv.control import ControlGains  # (sgenv.messages declares the episode header's
+    from sgenv.sim import SimConfig, SimDisturbance  # perturbation field with it)
 
 __all__ = [
     "RANDOMIZATION_PACKAGE",
@@ -160,6 +170,7 @@ class SimPerturbation:
     sensor_noise_torque: Annotated[float, msgspec.Meta(ge=0.0, le=10.0)] = 0.0  # N m
     sensor_delay: Annotated[float, msgspec.Meta(ge=0.0, le=0.1)] = 0.0  # s
     sensor_rotation: Annotated[float, msgspec.Meta(ge=-1.0, le=1.0)] = 0.0  # rad (57 deg)
+    force_direction_error: Annotated[float, msgspec.Meta(ge=-math.pi, le=math.pi)] = 0.0  # rad
     force_gain_scale: _SCALE = 1.0
 
     def __post_init__(self) -> None:
@@ -194,6 +205,9 @@ class SimPerturbation:
         (Scene, SimConfig, ControlGains, SimDisturbance)
             For ``SharedGraspSim(scene, config, disturbance=...)`` and its controller.
         """
+        from sgenv.control import ControlGains
+        from sgenv.sim import SimConfig, SimDisturbance
+
         config = config or SimConfig()
         gains = gains or ControlGains()
         out = self._geometry(scene)
@@ -217,7 +231,11 @@ class SimPerturbation:
             math.hypot(nt, self.sensor_noise_torque),
         )
         sim_config = dataclasses.replace(config, gravity=(float(gx), float(gy)), sensor_noise=noise)
-        sim_gains = dataclasses.replace(gains, force_gain=gains.force_gain * self.force_gain_scale)
+        sim_gains = dataclasses.replace(
+            gains,
+            force_gain=gains.force_gain * self.force_gain_scale,
+            force_direction_error=gains.force_direction_error + self.force_direction_error,
+        )
         disturbance = SimDisturbance(
             external_wrench=(self.external_force_x, self.external_force_y, self.external_torque),
             impulse_wrench=(self.impulse_force_x, self.impulse_force_y, self.impulse_torque),

@@ -7,8 +7,10 @@
   :class:`ReplayError`, one line naming the file and the record. A cut file can
   be rewritten as a complete one with ``planner-service log-recover IN OUT``.
 * :func:`summarize` -- scene, task, outcome, per-mode agreement, margins, forces.
-* :func:`plot` -- wrenches, contact normal forces, planned vs realized modes and
-  margins over (simulated) time, to a PNG (matplotlib, Agg backend).
+* :func:`plot` -- the replay plot (:func:`replay_figure`): the wrist wrench (forces
+  and torque on their own axes), contact forces, planned vs realized modes, the margins
+  Ψ, Φ_g, Φ_c over (simulated) time, and the object's path and pose, to a PNG/SVG/PDF
+  (matplotlib, Agg canvas).
 * :func:`write_csv` -- the per-period table (``sgenv replay LOG --csv FILE``): one
   row per logged control period, see :func:`csv_table`.
 * :func:`check` -- re-run the planner on every logged PlanRequest and list every
@@ -26,10 +28,11 @@ import math
 import os
 import statistics
 import tempfile
+import textwrap
 from dataclasses import dataclass
 from dataclasses import field as dc_field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import msgspec
 import numpy as np
@@ -46,6 +49,9 @@ from sgenv.episode_log import (
 )
 from sgenv.messages import EnvStep, EpisodeInfo, HfvcCommand, RobotState
 
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
 __all__ = [
     "CHECK_ATOL",
     "CHECK_RTOL",
@@ -56,6 +62,7 @@ __all__ = [
     "csv_table",
     "load_episode",
     "plot",
+    "replay_figure",
     "summarize",
     "write_csv",
 ]
@@ -182,6 +189,18 @@ def load_episode(path: str | os.PathLike[str]) -> EpisodeLog:
     return ep
 
 
+def perturbation_line(perturbation: dict[str, Any] | None) -> str:
+    """``"nominal physics"`` or the perturbed fields ``"name value, ..."`` of a logged perturbation."""
+    from sgenv.perturbation import SimPerturbation
+
+    changed = SimPerturbation(**perturbation).changed() if perturbation else {}
+    if not changed:
+        return "nominal physics"
+    return ", ".join(
+        f"{k} {v:.6g}" if isinstance(v, float) else f"{k} {v}" for k, v in changed.items()
+    )
+
+
 def _median(values: list[float]) -> float | None:
     return statistics.median(values) if values else None
 
@@ -210,6 +229,8 @@ def summarize(ep: EpisodeLog) -> dict[str, Any]:
         "task": header.task if header else None,
         "seed": header.seed if header else None,
         "planner": header.planner if header else None,
+        # the simulation's perturbation (every SimPerturbation field), None: nominal physics
+        "perturbation": header.perturbation if header else None,
         "steps": len(ep.steps),
         "sim_time_s": ep.steps[-1].time_s if ep.steps else 0.0,
         "success": ep.end.success if ep.end else None,
@@ -229,62 +250,258 @@ def summarize(ep: EpisodeLog) -> dict[str, Any]:
     }
 
 
-def plot(ep: EpisodeLog, out: str | os.PathLike[str]) -> None:
-    """Plot wrenches, contact forces, modes and margins over time into ``out`` (PNG, folders created)."""
-    import matplotlib
+# ----------------------------------------------------------------------- plot
+# Styles of the margin panel (label, colour, line style, marker, width): Ψ is drawn
+# first as a wide translucent band, so the thin Φ line it equals shows inside it.
+MARGIN_STYLES: dict[str, tuple[str, str, str, str, float]] = {
+    "psi": ("Ψ = min(Φ_g, Φ_c)", "#1f77b4", "-", "none", 7.0),
+    "phi_g": ("Φ_g (geometric margin)", "#2ca02c", "-", "s", 1.4),
+    "phi_c": ("Φ_c (control margin)", "#d62728", "--", "^", 1.4),
+}
+# A margin logged as null while a plan exists is +inf (no other compatible mode, or
+# Ψ of such a plan): drawn as markers at this fraction of the panel's height.
+INF_MARGIN_AXES_Y = 0.94
+# ... with the finite values kept below this fraction of the height, clear of them.
+INF_MARGIN_HEADROOM = 0.85
+# Markers per drawn margin line (markevery): enough to tell the styles apart, few
+# enough not to hide the line in a long episode.
+MARGIN_MARKERS = 12
+# Box outlines drawn in the object-path panel (evenly spaced in time, first and last
+# included; the header scene's pose is the first).
+PATH_OUTLINES = 5
+# Its legend goes this far (points) below the panel: under the tick labels and x label.
+PATH_LEGEND_DROP_PT = 30.0
+# Characters per line of the replay plot's title (the outcome's reason can be long:
+# wrapped to two lines, shortened beyond).
+TITLE_WIDTH = 120
+# Figure size of the replay plot (in; saved at planner_service.figures.DPI).
+REPLAY_FIGSIZE = (13.0, 12.5)
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    t = np.array([s.time_s for s in ep.steps])
-    fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
-    wrench = np.array([s.hand_wrench for s in ep.steps]).reshape(-1, 3)
-    for k, label in enumerate(("f_x (N)", "f_y (N)", "tau (N m)")):
-        axes[0].plot(t, wrench[:, k], label=label)
-    axes[0].set_ylabel("hand wrench f_H")
-    axes[0].legend(loc="best", fontsize="small")
-    forces = [s.contact_normal_force for s in ep.steps]
-    if forces:
-        fn = np.array(forces)
-        names = _contact_names(ep, fn.shape[1])
-        for k in range(fn.shape[1]):
-            axes[1].plot(t, fn[:, k], label=names[k])
-        axes[1].legend(loc="best", fontsize="small")
-    axes[1].set_ylabel("normal force (N)")
-    modes = sorted(
-        {s.realized_mode for s in ep.steps} | {s.planned_mode for s in ep.steps if s.planned_mode}
+def replay_figure(ep: EpisodeLog) -> Figure:
+    """The replay plot of an episode as a matplotlib ``Figure`` (Agg canvas, not saved).
+
+    Left column, over simulated time: the wrist wrench f_H in H (forces f_x, f_y in N;
+    torque τ in N·m on its own axis), the contact forces on the object (N; normal solid,
+    tangential along t_L dashed), planned and realized modes (periods where they differ
+    marked), and the margins Ψ, Φ_g, Φ_c (rad; Φ_c = +∞ shown as markers at the top
+    edge). Right column: the object's path in the plane of W with the box outline at a
+    few instants (and the hand frame's origin), and the object pose x, y (m) and
+    angle (rad) over time.
+    """
+    from matplotlib.transforms import blended_transform_factory
+
+    from planner_service.figures import _new_figure
+
+    fig = _new_figure(*REPLAY_FIGSIZE)
+    grid = fig.add_gridspec(5, 2, width_ratios=(1.55, 1.0))
+    ax_force = fig.add_subplot(grid[0, 0])
+    ax_tau, ax_contact, ax_mode, ax_margin = (
+        fig.add_subplot(grid[k, 0], sharex=ax_force) for k in range(1, 5)
     )
-    index = {m: i for i, m in enumerate(modes)}
-    planned = [(s.time_s, index[s.planned_mode]) for s in ep.steps if s.planned_mode]
-    if planned:
-        axes[2].plot(*zip(*planned, strict=True), "o", mfc="none", ms=8, label="planned")
-    axes[2].plot(t, [index[s.realized_mode] for s in ep.steps], "x", label="realized")
-    axes[2].set_yticks(range(len(modes)), modes)
-    axes[2].set_ylabel("mode")
-    axes[2].legend(loc="best", fontsize="small")
-    for name in ("psi", "phi_g", "phi_c"):
-        pts = [(s.time_s, getattr(s, name)) for s in ep.steps if getattr(s, name) is not None]
-        if pts:
-            axes[3].plot(*zip(*pts, strict=True), label=name)
-    axes[3].set_ylabel("margin (rad)")
-    axes[3].set_xlabel("simulated time (s)")
-    if axes[3].lines:
-        axes[3].legend(loc="best", fontsize="small")
+    ax_path = fig.add_subplot(grid[0:3, 1])
+    ax_xy = fig.add_subplot(grid[3, 1], sharex=ax_force)
+    ax_angle = fig.add_subplot(grid[4, 1], sharex=ax_force)
+    steps = ep.steps
+    t = np.array([s.time_s for s in steps], dtype=float)
+
+    wrench = np.array([s.hand_wrench for s in steps], dtype=float).reshape(-1, 3)
+    ax_force.plot(t, wrench[:, 0], color="#1f77b4", label="f_x")
+    ax_force.plot(t, wrench[:, 1], color="#ff7f0e", ls="--", label="f_y")
+    ax_force.set_ylabel("wrist force (N)")
+    ax_force.set_title("wrist wrench f_H in H (robot on hand)", fontsize=9, loc="left")
+    ax_force.legend(loc="best", fontsize="small")
+    ax_tau.plot(t, wrench[:, 2], color="#9467bd", label="τ")
+    ax_tau.set_ylabel("wrist torque τ (N·m)")
+    ax_tau.legend(loc="best", fontsize="small")
+
+    _plot_contact_forces(ep, t, ax_contact)
+    _plot_modes(ep, ax_mode)
+    _plot_margins(ep, ax_margin, blended_transform_factory(ax_margin.transData, ax_margin.transAxes))
+    ax_margin.set_xlabel("simulated time (s)")
+
+    pose = np.array([s.object_pose for s in steps], dtype=float).reshape(-1, 3)
+    ax_xy.plot(t, pose[:, 0], color="#1f77b4", label="x")
+    ax_xy.plot(t, pose[:, 1], color="#ff7f0e", ls="--", label="y")
+    ax_xy.set_ylabel("object position (m)")
+    ax_xy.set_title("object pose in W (box centre)", fontsize=9, loc="left")
+    ax_xy.legend(loc="best", fontsize="small")
+    ax_angle.plot(t, pose[:, 2], color="#8c564b", label="angle")
+    ax_angle.set_ylabel("object angle (rad)")
+    ax_angle.set_xlabel("simulated time (s)")
+    ax_angle.legend(loc="best", fontsize="small")
+    _plot_path(ep, pose, ax_path)
+
+    for ax in (ax_force, ax_tau, ax_contact, ax_mode, ax_margin, ax_xy, ax_angle, ax_path):
+        ax.grid(alpha=0.3)
+    for ax in (ax_force, ax_tau, ax_contact, ax_mode, ax_xy):
+        ax.tick_params(labelbottom=False)
     title = f"{ep.start.scene['name']} / {ep.start.task}" if ep.start else os.path.basename(ep.path)
-    fig.suptitle(title)
-    fig.tight_layout()
-    Path(out).parent.mkdir(parents=True, exist_ok=True)  # like --log and --csv
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
+    if ep.end is not None and ep.end.reason:
+        title += f" ({ep.end.reason})"
+    fig.suptitle(textwrap.fill(textwrap.shorten(title, 2 * TITLE_WIDTH), TITLE_WIDTH))
+    return fig
 
 
-def _contact_names(ep: EpisodeLog, n: int) -> list[str]:
+def plot(ep: EpisodeLog, out: str | os.PathLike[str]) -> None:
+    """Write :func:`replay_figure` to ``out`` (format by suffix: .png, .svg, .pdf).
+
+    Missing folders are created (like ``--log`` and ``--csv``); the file is written
+    through a temporary file and a rename, so nothing half-written is left.
+    """
+    from planner_service.figures import _save
+
+    _save(replay_figure(ep), out)
+
+
+def _contact_labels(ep: EpisodeLog, n: int) -> list[str]:
+    """Legend names of the n logged contacts: stable names (as in the CSV), else e1.. h1.."""
+    initial = _initial_names(ep)
+    if len(initial) == n:
+        return list(initial)
     if ep.start is not None:
         n_e = len(ep.start.scene["contacts"]["environment"])
-        names = [f"e{i + 1}" for i in range(n_e)] + [f"h{i + 1}" for i in range(n - n_e)]
-        if len(names) == n:
-            return names
+        if n >= n_e:
+            return [f"e{i + 1}" for i in range(n_e)] + [f"h{i + 1}" for i in range(n - n_e)]
     return [f"c{i + 1}" for i in range(n)]
+
+
+def _plot_contact_forces(ep: EpisodeLog, t: np.ndarray, ax: Any) -> None:
+    """Normal (solid) and tangential (dashed) force on the object per contact, N."""
+    ax.set_ylabel("contact force (N)")
+    ax.set_title("contact forces on the object", fontsize=9, loc="left")
+    n = min((len(s.contact_normal_force) for s in ep.steps), default=0)
+    if n == 0:
+        return
+    fn = np.array([s.contact_normal_force[:n] for s in ep.steps], dtype=float)
+    ft = np.array([s.contact_tangential_force[:n] for s in ep.steps], dtype=float)
+    colours = [f"C{k % 10}" for k in range(n)]
+    for k, name in enumerate(_contact_labels(ep, n)):
+        ax.plot(t, fn[:, k], color=colours[k], label=name)
+        ax.plot(t, ft[:, k], color=colours[k], ls="--", lw=1.0)
+    ax.plot([], [], color="#555555", label="normal f_n")
+    ax.plot([], [], color="#555555", ls="--", lw=1.0, label="tangential f_t (along t_L)")
+    ax.legend(loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize="x-small")
+
+
+def _plot_modes(ep: EpisodeLog, ax: Any) -> None:
+    """Planned mode as a band, realized mode as dots, periods not as planned (``agrees``
+    false: another mode, or the same letters over other contacts) as red crosses."""
+    steps = ep.steps
+    modes = sorted({s.realized_mode for s in steps} | {s.planned_mode for s in steps if s.planned_mode})
+    index = {m: i for i, m in enumerate(modes)}
+    planned = np.array(
+        [index[s.planned_mode] if s.planned_mode else np.nan for s in steps], dtype=float
+    )
+    t = np.array([s.time_s for s in steps], dtype=float)
+    realized = np.array([index[s.realized_mode] for s in steps], dtype=float)
+    ms = 5 if len(steps) <= 100 else 2
+    if np.isfinite(planned).any():
+        ax.plot(t, planned, color="#1f77b4", lw=6, alpha=0.3, drawstyle="steps-mid", label="planned")
+    ax.plot(t, realized, ls="none", marker="o", ms=ms, color="#333333", label="realized")
+    differ = np.array([s.agrees is False for s in steps], dtype=bool)  # as in the summary
+    if differ.any():
+        ax.plot(
+            t[differ], realized[differ], ls="none", marker="x", ms=7, mew=1.5, color="#d62728",
+            label=f"not as planned ({int(differ.sum())} periods)",
+        )
+    ax.set_yticks(range(len(modes)), modes)
+    ax.set_ylim(-0.6, len(modes) - 0.4)
+    ax.set_ylabel("mode")
+    ax.set_title("contact modes (s separates, f fixed, l/r slides left/right)", fontsize=9, loc="left")
+    ax.legend(loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize="x-small")
+
+
+def _plot_margins(ep: EpisodeLog, ax: Any, top_edge: Any) -> None:
+    """Ψ (band), Φ_g and Φ_c (rad) over time; +∞ values as markers at the top edge."""
+    t = np.array([s.time_s for s in ep.steps], dtype=float)
+    has_plan = np.array([s.planned_mode is not None for s in ep.steps], dtype=bool)
+    every = max(1, len(t) // MARGIN_MARKERS)
+    notes = []
+    for key, (label, colour, ls, marker, lw) in MARGIN_STYLES.items():
+        values = np.array(
+            [np.nan if getattr(s, key) is None else getattr(s, key) for s in ep.steps], dtype=float
+        )
+        infinite = has_plan & np.isnan(values)
+        if np.isfinite(values).any():
+            ax.plot(
+                t, values, color=colour, ls=ls, lw=lw, marker=marker, markevery=every, ms=5,
+                alpha=0.35 if key == "psi" else 1.0, solid_capstyle="butt", label=label, gid=key,
+            )
+        if infinite.any():
+            ax.plot(
+                t[infinite], np.full(int(infinite.sum()), INF_MARGIN_AXES_Y), transform=top_edge,
+                color=colour, ls="none", marker=r"$\infty$" if key != "phi_c" else "^",
+                markevery=every, ms=7, clip_on=False, label=f"{label.split(' ')[0]} = +∞",
+                gid=f"{key}_inf",
+            )
+            if key == "phi_c":
+                notes.append("Φ_c = +∞: no other compatible mode (▲ at the top edge)")
+            else:
+                notes.append(f"{label.split(' ')[0]} = +∞ drawn at the top edge")
+    if notes and ax.lines:  # room above the finite values for the +inf markers
+        lo, hi = ax.get_ylim()
+        ax.set_ylim(lo, lo + (hi - lo) / INF_MARGIN_HEADROOM)
+    if not has_plan.any():
+        notes.append("no plan in any period")
+    ax.set_ylabel("margin (rad)")
+    ax.set_title(
+        "stability margins" + (": " + "; ".join(notes) if notes else ""), fontsize=9, loc="left"
+    )
+    if ax.lines:
+        ax.legend(loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize="x-small")
+
+
+def _box_outline(size: tuple[float, float], pose: np.ndarray) -> np.ndarray:
+    """The 5 points (closed) of a box of ``size`` (width, height) at ``pose`` (x, y, angle) in W."""
+    w, h = size[0] / 2.0, size[1] / 2.0
+    corners = np.array([[-w, -h], [w, -h], [w, h], [-w, h], [-w, -h]])
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    return corners @ np.array([[c, s], [-s, c]]) + pose[:2]
+
+
+def _plot_path(ep: EpisodeLog, pose: np.ndarray, ax: Any) -> None:
+    """The object centre's path in W, the box outline at a few instants, the hand origin's path."""
+    import matplotlib as mpl
+    from matplotlib.transforms import offset_copy
+
+    ax.set_title("object path in W (box outline at a few instants)", fontsize=9, loc="left")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_aspect("equal", adjustable="box")
+    if len(pose) == 0:
+        return
+    times = [s.time_s for s in ep.steps]
+    poses = list(pose)
+    size: tuple[float, float] | None = None
+    if ep.start is not None:
+        obj = ep.start.scene["object"]
+        size = (float(obj["size"][0]), float(obj["size"][1]))
+        start = obj["pose"]
+        poses.insert(0, np.array([*start["position"], start["angle"]], dtype=float))
+        times.insert(0, 0.0)
+        env = np.array([c["position"] for c in ep.start.scene["contacts"]["environment"]], dtype=float)
+        if len(env):
+            ax.plot(env[:, 0], env[:, 1], ls="none", marker="^", color="k", ms=6,
+                    label="environment contacts (scene)")
+    path = np.array(poses)
+    ax.plot(path[:, 0], path[:, 1], color="#555555", lw=1.2, label="object centre")
+    hand = np.array([s.hand_pose for s in ep.steps], dtype=float).reshape(-1, 3)
+    ax.plot(hand[:, 0], hand[:, 1], color="#17becf", ls=":", lw=1.5, label="hand frame H origin")
+    if size is not None:
+        picks = sorted({round(k) for k in np.linspace(0, len(poses) - 1, PATH_OUTLINES)})
+        cmap = mpl.colormaps["viridis"]
+        for j, k in enumerate(picks):
+            outline = _box_outline(size, poses[k])
+            colour = cmap(j / max(1, len(picks) - 1))
+            ax.plot(outline[:, 0], outline[:, 1], color=colour, lw=1.3, label=f"t = {times[k]:.2f} s")
+            ax.plot([poses[k][0]], [poses[k][1]], marker="+", color=colour, ms=8)
+    ax.set_anchor("N")  # the equal-aspect panel at the top of its slot, the legend below it
+    below_label = offset_copy(ax.transAxes, fig=ax.figure, y=-PATH_LEGEND_DROP_PT, units="points")
+    ax.legend(
+        loc="upper center", bbox_to_anchor=(0.5, 0.0), bbox_transform=below_label, ncol=2,
+        fontsize="x-small",
+    )
 
 
 # ------------------------------------------------------------------------ CSV

@@ -23,8 +23,9 @@ sweep ``FIELD:LO:HI`` with the nominal value at an end grows away from it
 (``table_friction_scale:1:3`` grows μ_e, ``external_force_y:-30:0`` pushes along
 gravity); one with the nominal value inside must be symmetric about it and tries both
 sides of every size, the worse counting (``table_friction_scale:0:2``: μ_e known to
-±100 %, ``sensor_rotation:-1:1``: the wrist sensor's axes turned by up to ±1 rad, a
-force-direction error). A mode that does not hold at the first size has no break-away
+±100 %, ``sensor_rotation:-1:1``: the wrist sensor's axes turned by up to ±1 rad,
+``force_direction_error:-0.24:0.24``: the HFVC's force target turned in its force plane,
+the error Φ_c is the margin against). A mode that does not hold at the first size has no break-away
 (None, ranked below every other); one that holds at the last is censored there
 (reported in ``censored``: its true break-away is larger).
 

@@ -1,9 +1,14 @@
-"""PyBullet simulation of a planar shared-grasp scene (hand, box object, table).
+"""Simulation of a planar shared-grasp scene (hand, box object, table).
 
-The world is built from a :class:`planner_service.core.scene.Scene` and runs in
-PyBullet DIRECT mode with a fixed time step. Everything is planar. Every PyBullet
-call goes through :class:`sgenv.bullet.BulletClient` (named contact-point and joint
-fields); the planar formulas are :mod:`planner_service.core.planar`'s.
+The world is built from a :class:`planner_service.core.scene.Scene` and runs with a
+fixed time step in one of two physics engines behind :class:`sgenv.physics.PhysicsWorld`
+(``SimConfig.engine``): PyBullet in DIRECT mode (the default,
+:class:`sgenv.bullet_world.BulletWorld`; every PyBullet call goes through
+:class:`sgenv.bullet.BulletClient`) or MuJoCo (:mod:`sgenv.mujoco_sim`, docs/engines.md).
+This module keeps what both share: the scene checks, the hand reference, the wrist
+sensor's disturbances, the contacts of the moment and their realized modes. Everything
+is planar; the planar formulas are :mod:`planner_service.core.planar`'s. The sections
+below describe the PyBullet world; MuJoCo's builds the same bodies in the same frames.
 
 Frames and signs
 ----------------
@@ -98,7 +103,7 @@ import collections
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import msgspec
 import numpy as np
@@ -107,7 +112,13 @@ from planner_service.core.errors import SettingsError, check_dataclass
 from planner_service.core.planar import cross, integrate_body_twist, rotation, z_cross
 from planner_service.core.scene import Scene, SceneError, check_contacts_on_object, load_scene
 from sgenv.bullet import BulletClient
+from sgenv.bullet_world import _LINK as _LINK  # re-exported: sgenv.render
+from sgenv.bullet_world import CHAIN_LINK_MASS as CHAIN_LINK_MASS  # re-exported (documented above)
+from sgenv.bullet_world import BulletWorld
+from sgenv.bullet_world import _pb as _pb  # re-exported: sgenv.episode_log
+from sgenv.bullet_world import _pb_quat as _pb_quat  # re-exported: sgenv.episode_log
 from sgenv.geometry import MEASURE_GAP, ContactModel
+from sgenv.physics import HAND, HandShape, PhysicsWorld, TableSlab, WorldSpec
 
 __all__ = [
     "BULLET_MAX_FRICTION",
@@ -138,27 +149,13 @@ CONTACT_FORCE_TOLERANCE = 1e-2
 # soft-contact model creeps at < 1e-4 m/s.
 SLIDING_SPEED_TOLERANCE = 2e-3
 
-# Mass (kg) of each of the two massless-in-spirit intermediate links of a planar
-# chain (Featherstone needs mass > 0). 1e-5 kg is 2e-4 of the lightest object.
-CHAIN_LINK_MASS = 1e-5
-
 # Geometry tolerances for the checks of what the simulator can build (m, rad).
 # Same scale as planner_service.core.scene's contact tolerances.
 _COLLINEAR_TOLERANCE = 1e-6
 _NORMAL_TOLERANCE = 1e-5
 
-# PyBullet joint indices of a planar chain: x slide, y (PyBullet z) slide, angle.
-_JOINTS = (0, 1, 2)
-_LINK = 2  # the link that carries the shape (object box / hand)
-
-# Direction of the revolute joints in PyBullet coordinates: scene z = PyBullet -y.
-_SCENE_Z_AXIS = (0.0, -1.0, 0.0)
-
 # Weight of a point with zero normal force when averaging contact locations/normals.
 _TINY_WEIGHT = 1e-12
-
-# PyBullet velocityGain of the hand motors: track the commanded velocity exactly.
-_UNIT_GAINS = [1.0, 1.0, 1.0]
 
 
 class SimBuildError(ValueError):
@@ -233,6 +230,14 @@ class SimConfig:
         Standard deviation of a perturbation (x, y, angle) (m, m, rad) of the
         object's initial pose at every reset; default none. Seeded. The
         perturbation is not checked against the table or hand (keep it small).
+    engine : str
+        The physics engine: ``"pybullet"`` (default) or ``"mujoco"`` (the ``mujoco``
+        extra, :mod:`sgenv.mujoco_sim`; docs/engines.md). ``contact_stiffness``,
+        ``contact_damping`` and ``friction_anchor`` describe PyBullet's contact
+        model: MuJoCo has its own (documented) contact parameters, so a
+        non-default stiffness or damping with ``engine: mujoco`` is an error;
+        ``friction_anchor`` is MuJoCo's noslip solver there (sticking contacts do
+        not creep) and ``solver_iterations`` its main solver's iterations.
     """
 
     # Declared bounds (checked by __post_init__ and by sgenv.config for settings files).
@@ -270,6 +275,7 @@ class SimConfig:
         Annotated[float, msgspec.Meta(ge=0.0, le=0.1)],
         Annotated[float, msgspec.Meta(ge=0.0, le=1.0)],
     ] = (0.0, 0.0, 0.0)
+    engine: Literal["pybullet", "mujoco"] = "pybullet"
 
     def __post_init__(self) -> None:
         check_dataclass(self, SettingsError, "SimConfig.")
@@ -462,19 +468,6 @@ class SimState:
         }
 
 
-# ----------------------------------------------------------- scene <-> PyBullet
-
-
-def _pb(point: np.ndarray, out_of_plane: float = 0.0) -> list[float]:
-    """Scene point (x, y) -> PyBullet (x, out_of_plane, y)."""
-    return [float(point[0]), float(out_of_plane), float(point[1])]
-
-
-def _pb_quat(angle: float) -> list[float]:
-    """Quaternion (x, y, z, w) of a scene rotation by ``angle`` (about PyBullet -y)."""
-    return [0.0, -math.sin(angle / 2.0), 0.0, math.cos(angle / 2.0)]
-
-
 # ------------------------------------------------------------------ scene checking
 
 
@@ -496,8 +489,9 @@ def _same_direction(a: np.ndarray, b: np.ndarray) -> bool:
     return abs(float(cross(a, b))) <= _NORMAL_TOLERANCE and float(a @ b) > 0.0
 
 
-def _check_scene(scene: Scene) -> tuple[list[_Surface], int]:
+def _check_scene(scene: Scene, engine: str = "pybullet") -> tuple[list[_Surface], int]:
     """Validate what the simulator can build; return the table surfaces and n_h."""
+    max_friction = BULLET_MAX_FRICTION if engine == "pybullet" else math.inf
     if scene.object is None:
         raise _fail(scene, "the scene has no object (a box is required)")
     try:
@@ -531,7 +525,7 @@ def _check_scene(scene: Scene) -> tuple[list[_Surface], int]:
                 scene, f"{names} lie on one table surface but have different friction {sorted(mus)}"
             )
         mu = mus.pop()
-        if mu > BULLET_MAX_FRICTION:
+        if mu > max_friction:
             raise _fail(
                 scene, f"{names}: friction {mu:g} exceeds Bullet's maximum {BULLET_MAX_FRICTION:g}"
             )
@@ -546,7 +540,7 @@ def _check_scene(scene: Scene) -> tuple[list[_Surface], int]:
     mus = {c.friction for c in scene.hand_contacts}
     if len(mus) > 1:
         raise _fail(scene, f"the palm's two contacts have different friction {sorted(mus)}")
-    if max(mus) > BULLET_MAX_FRICTION:
+    if max(mus) > max_friction:
         raise _fail(
             scene, f"hand friction {max(mus):g} exceeds Bullet's maximum {BULLET_MAX_FRICTION:g}"
         )
@@ -559,6 +553,77 @@ def _check_scene(scene: Scene) -> tuple[list[_Surface], int]:
         if np.linalg.norm(p2 - p1) <= _COLLINEAR_TOLERANCE:
             raise _fail(scene, "the palm's two contacts coincide")
     return surfaces, n_h
+
+
+# ------------------------------------------------------------------ the engines
+
+
+def _world_spec(scene: Scene, cfg: SimConfig, surfaces: list[_Surface]) -> WorldSpec:
+    """The bodies every engine builds, from the checked scene (scene coordinates)."""
+    box = scene.object
+    assert box is not None
+    w, h = box.size
+    tables = []
+    for surf in surfaces:
+        t = np.array([-surf.normal[1], surf.normal[0]])
+        center = surf.point - surf.normal * (cfg.table_thickness / 2)
+        tables.append(
+            TableSlab(
+                center=(float(center[0]), float(center[1])),
+                point=(float(surf.point[0]), float(surf.point[1])),
+                angle=math.atan2(t[1], t[0]),
+                normal=(float(surf.normal[0]), float(surf.normal[1])),
+                friction=surf.friction,
+            )
+        )
+    pos_h, nrm_h = scene.hand_positions, scene.hand_normals
+    mu_h = scene.hand_contacts[0].friction
+    if len(pos_h) == 2:
+        p1, p2 = pos_h
+        n = nrm_h[0]
+        span = p2 - p1
+        center = (p1 + p2) / 2 - n * (cfg.palm_thickness / 2)
+        # the contacts stay on the palm
+        width = max(float(np.linalg.norm(span)), cfg.palm_width or 0.0)
+        hand = HandShape(
+            "palm",
+            (float(center[0]), float(center[1])),
+            math.atan2(span[1], span[0]),
+            (width / 2, cfg.palm_thickness / 2),
+            mu_h,
+        )
+    else:
+        center = pos_h[0] - nrm_h[0] * cfg.finger_radius
+        r = cfg.finger_radius
+        hand = HandShape("finger", (float(center[0]), float(center[1])), 0.0, (r, r), mu_h)
+    return WorldSpec(
+        object_size=(float(w), float(h)),
+        object_mass=float(box.mass),
+        object_inertia=box.mass * (w * w + h * h) / 12.0,  # planar inertia about scene z
+        tables=tuple(tables),
+        hand=hand,
+        hand_start=(float(scene.hand.position[0]), float(scene.hand.position[1]), float(scene.hand.angle)),
+    )
+
+
+def _make_world(scene: Scene, cfg: SimConfig, spec: WorldSpec) -> PhysicsWorld:
+    """The world of ``cfg.engine`` (:class:`SimBuildError` if it cannot run this config)."""
+    if cfg.engine == "pybullet":
+        return BulletWorld(spec, cfg)
+    for name in ("contact_stiffness", "contact_damping"):
+        if getattr(cfg, name) != getattr(SimConfig, name):
+            raise _fail(
+                scene,
+                f"SimConfig.{name}: PyBullet's contact model only; engine mujoco uses its own "
+                "contact parameters (docs/engines.md)",
+            )
+    try:
+        from sgenv.mujoco_sim import MujocoWorld
+    except ImportError as exc:
+        raise _fail(
+            scene, f"SimConfig.engine: mujoco needs the mujoco package (pip install 'sharedgrasp[mujoco]'): {exc}"
+        ) from None
+    return MujocoWorld(spec, cfg)
 
 
 # ---------------------------------------------------------------------- simulator
@@ -579,7 +644,11 @@ class _ContactSpec:
 
 
 class SharedGraspSim:
-    """A PyBullet world of one scene: object, table and an actuated planar hand.
+    """A simulated world of one scene: object, table and an actuated planar hand.
+
+    The physics runs in the engine of ``SimConfig.engine`` (PyBullet by default,
+    or MuJoCo, :mod:`sgenv.physics`); everything else -- the hand reference, the
+    wrist sensor's disturbances, the contact modes and the observation -- is shared.
 
     Parameters
     ----------
@@ -595,7 +664,9 @@ class SharedGraspSim:
     ------
     SimBuildError
         One line, when the simulator cannot build the scene (no object, contacts
-        not on the object's faces, a palm that is not one flat face, ...).
+        not on the object's faces, a palm that is not one flat face, ...), or the
+        engine cannot run the config (e.g. ``engine: mujoco`` without the
+        ``mujoco`` package).
 
     Notes
     -----
@@ -617,8 +688,8 @@ class SharedGraspSim:
         self.scene = scene
         self.config = config or SimConfig()
         self.disturbance = disturbance or SimDisturbance()
-        self._surfaces, self._n_hand = _check_scene(scene)
-        self._bullet = BulletClient()
+        self._surfaces, self._n_hand = _check_scene(scene, self.config.engine)
+        self._world = _make_world(scene, self.config, _world_spec(scene, self.config, self._surfaces))
         self._rng = np.random.default_rng(seed)
         self._build()
 
@@ -630,6 +701,16 @@ class SharedGraspSim:
         return cls(load_scene(name), config=config, seed=seed)
 
     # ------------------------------------------------------------------ lifecycle
+
+    @property
+    def engine(self) -> str:
+        """The physics engine: ``"pybullet"`` or ``"mujoco"`` (``SimConfig.engine``)."""
+        return self._world.engine
+
+    @property
+    def world(self) -> PhysicsWorld:
+        """The engine's world (:class:`sgenv.physics.PhysicsWorld`); changing it voids determinism."""
+        return self._world
 
     @property
     def time_step(self) -> float:
@@ -646,24 +727,27 @@ class SharedGraspSim:
         """The scene's L (m), docs/method.md §4."""
         return self.scene.characteristic_length
 
+    def _bullet_world(self, what: str) -> BulletWorld:
+        if not isinstance(self._world, BulletWorld):
+            raise SimBuildError(
+                f"{self.scene.name}: {what}: only with engine pybullet, this simulator runs {self.engine}"
+            )
+        return self._world
+
     @property
     def pybullet_ids(self) -> dict[str, Any]:
         """PyBullet ids for inspection: ``client``, ``object``, ``hand``, ``tables``.
 
         The object's and the hand's shapes are on link ``2`` of their bodies.
         Changing the world through these ids voids determinism and the measurements.
+        Engine pybullet only (:class:`SimBuildError` otherwise).
         """
-        return {
-            "client": self._bullet.id,
-            "object": self._object,
-            "hand": self._hand,
-            "tables": list(self._tables),
-        }
+        return self._bullet_world("pybullet_ids").ids
 
     @property
     def bullet(self) -> BulletClient:
         """The PyBullet client, for pictures (:mod:`sgenv.render`); same caveat as ``pybullet_ids``."""
-        return self._bullet
+        return self._bullet_world("bullet").bullet
 
     def reset(self, seed: int | None = None, *, disturbance_clock: bool = True) -> SimState:
         """Rebuild the world in the scene's initial state and return its state.
@@ -678,15 +762,16 @@ class SharedGraspSim:
         """
         if seed is not None:
             self._rng = np.random.default_rng(seed)
-        self._bullet.reset_simulation()
         self._build()
         if not disturbance_clock:
             self._clock0 = None
         return self.state()
 
     def close(self) -> None:
-        """Disconnect from PyBullet (idempotent)."""
-        self._bullet.close()
+        """Release the engine (idempotent)."""
+        world = getattr(self, "_world", None)
+        if world is not None:
+            world.close()
 
     def __enter__(self) -> SharedGraspSim:
         return self
@@ -702,115 +787,23 @@ class SharedGraspSim:
 
     # -------------------------------------------------------------------- building
 
-    def _chain(self, mass: float, shape: int, inertia: list[float] | None = None) -> int:
-        """Fixed-base planar chain: slide x, slide z (scene y), turn about -y."""
-        pb = self._bullet
-        body = pb.chain(
-            link_masses=[CHAIN_LINK_MASS, CHAIN_LINK_MASS, mass],
-            link_shapes=[-1, -1, shape],
-            joint_types=[pb.JOINT_PRISMATIC, pb.JOINT_PRISMATIC, pb.JOINT_REVOLUTE],
-            joint_axes=[[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], list(_SCENE_Z_AXIS)],
-        )
-        for link in (-1, *_JOINTS):
-            pb.never_sleep_undamped(body, link)
-        if inertia is not None:
-            pb.set_inertia(body, _LINK, inertia)
-        return body
-
-    def _surface_dynamics(self, body: int, link: int, friction: float) -> None:
-        cfg = self.config
-        self._bullet.set_surface(
-            body,
-            link,
-            friction=friction,
-            # per body 2k and d/2: Bullet's series/sum rules give k and d per point
-            stiffness=2.0 * cfg.contact_stiffness,
-            damping=0.5 * cfg.contact_damping,
-            friction_anchor=cfg.friction_anchor,
-        )
-
     def _build(self) -> None:
-        scene, cfg, pb = self.scene, self.config, self._bullet
+        scene, cfg = self.scene, self.config
         box = scene.object
         assert box is not None
-        pb.set_engine(cfg.time_step, cfg.solver_iterations)
-        gx, gy = cfg.gravity
-        pb.set_gravity(gx, 0.0, gy)
         self._steps = 0
-
-        # object: box on a passive planar chain
-        w, h = box.size
-        shape = pb.box_shape([w / 2, cfg.depth / 2, h / 2])
-        izz = box.mass * (w * w + h * h) / 12.0  # planar inertia about scene z
-        inertia = [
-            box.mass * (cfg.depth**2 + h * h) / 12.0,
-            izz,
-            box.mass * (w * w + cfg.depth**2) / 12.0,
-        ]
-        self._object = self._chain(box.mass - 2 * CHAIN_LINK_MASS, shape, inertia)
-        pb.free_joints(self._object, _JOINTS)
-        self._surface_dynamics(self._object, _LINK, 1.0)
         pose0 = np.array([*box.pose.position, box.pose.angle], dtype=float)
         noise = np.asarray(cfg.object_pose_noise, dtype=float)
         if noise.any():
             pose0 = pose0 + self._rng.normal(0.0, 1.0, 3) * noise
-        for j in _JOINTS:
-            pb.reset_joint(self._object, j, float(pose0[j]), 0.0)
         self._object_start = pose0
-
-        # tables: one static slab per environment surface
-        self._tables: list[int] = []
-        for surf in self._surfaces:
-            t = np.array([-surf.normal[1], surf.normal[0]])
-            angle = math.atan2(t[1], t[0])
-            center = surf.point - surf.normal * (cfg.table_thickness / 2)
-            slab = pb.box_shape([cfg.table_half_length, cfg.depth, cfg.table_thickness / 2])
-            body = pb.static_body(slab, _pb(center), _pb_quat(angle))
-            self._surface_dynamics(body, -1, surf.friction)
-            self._tables.append(body)
-
-        # hand: palm box or sphere fingertip on an actuated planar chain (link frame = H)
-        pos_h, nrm_h = scene.hand_positions, scene.hand_normals
-        if self._n_hand == 2:
-            p1, p2 = pos_h
-            n = nrm_h[0]
-            span = p2 - p1
-            center = (p1 + p2) / 2 - n * (cfg.palm_thickness / 2)
-            width = max(
-                float(np.linalg.norm(span)), cfg.palm_width or 0.0
-            )  # the contacts stay on the palm
-            hand_shape = pb.box_shape(
-                [width / 2, cfg.depth / 2, cfg.palm_thickness / 2],
-                frame_position=_pb(center),
-                frame_orientation=_pb_quat(math.atan2(span[1], span[0])),
-            )
-        else:
-            center = pos_h[0] - nrm_h[0] * cfg.finger_radius
-            hand_shape = pb.sphere_shape(cfg.finger_radius, _pb(center))
-        # inertia of a 2 cm disc-like hand about its own origin; it is position
-        # controlled, so the value only has to be sane
-        i_hand = cfg.hand_mass * 0.02**2 / 2
-        self._hand = self._chain(cfg.hand_mass, hand_shape, [i_hand, i_hand, i_hand])
-        self._surface_dynamics(self._hand, _LINK, scene.hand_contacts[0].friction)
-        for table in self._tables:  # the hand is not part of the contact model
-            pb.disable_collision(self._hand, table, _LINK, -1)
+        self._world.build([float(v) for v in pose0])
         hand0 = np.array([*scene.hand.position, scene.hand.angle], dtype=float)
-        for j in _JOINTS:
-            pb.reset_joint(self._hand, j, float(hand0[j]), 0.0)
         self._reference = [float(v) for v in hand0]
-        self._motor_forces = [cfg.hand_max_force, cfg.hand_max_force, cfg.hand_max_torque]
-        self._motor_kp = [cfg.hand_position_gain] * 3
-        self._command_hand(self._reference, [0.0, 0.0, 0.0])
-
-        # static weights carried by the x and y (PyBullet z) slides of the hand, for taring
-        g = np.array(cfg.gravity, dtype=float)
-        self._tare = (
-            (2 * CHAIN_LINK_MASS + cfg.hand_mass) * float(g[0]),
-            (CHAIN_LINK_MASS + cfg.hand_mass) * float(g[1]),
-        )
 
         # scene contacts: feature points carried by the object (table contacts, palm
         # contacts at the box's corners/faces) or by the hand (the fingertip)
+        pos_h = scene.hand_positions
         obj_pose = self._object_start
         hand_pose = _Pose2.from_array(hand0)
         specs: list[_ContactSpec] = []
@@ -830,7 +823,7 @@ class SharedGraspSim:
         # the contacts of the moment are detected from the exact geometry (sgenv.geometry)
         self._contact_model = ContactModel.of(scene, cfg.finger_radius, cfg.palm_width)
         self._initial_names = self._contact_model.initial_names
-        # a PyBullet point farther than this from every contact of the moment is unmodeled
+        # an engine's point farther than this from every contact of the moment is unmodeled
         self._assign_radius = 0.25 * min(box.size)
         self._wrench, self._wrench_step = (0.0, 0.0, 0.0), -1
         self._noise = np.asarray(cfg.sensor_noise, dtype=float)
@@ -867,25 +860,12 @@ class SharedGraspSim:
             ix, iy, itau = dist.impulse_wrench
             fx, fy, tau = fx + ix, fy + iy, tau + itau
         if fx or fy or tau:
-            sx, sy = self._bullet.joint_states(self._object, _JOINTS[:2])
-            x, y = sx.position, sy.position
-            # scene z (CCW torque) is PyBullet -y (module docstring, "Frames and signs")
-            self._bullet.apply_external_wrench(
-                self._object, _LINK, (fx, 0.0, fy), (x, 0.0, y), (0.0, -tau, 0.0)
-            )
+            self._world.push_object(fx, fy, tau)
 
     # -------------------------------------------------------------------- stepping
 
     def _command_hand(self, target_pose: list[float], target_velocity: list[float]) -> None:
-        self._bullet.position_control(
-            self._hand,
-            _JOINTS,
-            target_pose,
-            target_velocity,
-            self._motor_forces,
-            self._motor_kp,
-            _UNIT_GAINS,
-        )
+        self._world.command_hand(target_pose, target_velocity)
 
     def step(self, hand_twist: Sequence[float]) -> None:
         """Advance one physics step with the commanded hand body twist v_H (in H).
@@ -914,11 +894,11 @@ class SharedGraspSim:
         dt = self.config.time_step
         x, y, a = self._reference
         nx, ny, na = integrate_body_twist(x, y, a, vx, vy, w, dt)
-        self._command_hand(self._reference, [(nx - x) / dt, (ny - y) / dt, (na - a) / dt])
+        self._world.command_hand(self._reference, [(nx - x) / dt, (ny - y) / dt, (na - a) / dt])
         self._reference = [nx, ny, na]
         if self._push:
             self._apply_disturbance()
-        self._bullet.step()
+        self._world.step()
         self._steps += 1
         if self._delay:  # every step's true reading, for the delayed sensor
             self._history.append(self._true_wrench())
@@ -961,23 +941,13 @@ class SharedGraspSim:
 
     def _true_wrench(self) -> tuple[float, float, float]:
         """The undisturbed wrist reading of this step (tared, in H), without noise."""
-        # plain tuples (JointState order: position, velocity, reactions, motor force)
-        sx, sy, sa = self._bullet.joint_states_raw(self._hand, _JOINTS)
-        # motor generalized forces minus the static weight they carry, W axes
-        fx, fy, tau = (sx[3] + self._tare[0], sy[3] + self._tare[1], sa[3])
-        c, s = math.cos(sa[0]), math.sin(sa[0])
-        return (c * fx + s * fy, -s * fx + c * fy, tau)  # R^T f: into H
+        return self._world.wrist_wrench()
 
     def state(self) -> SimState:
         """Measure the current state (after the last step)."""
         # plain floats on this hot path (a state per control period); every formula
         # is the one of its numpy form (R(a)^T v, z_cross, dot) term for term
-        (hx, hvx, *_), (hy, hvy, *_), (ha, hw, *_) = self._bullet.joint_states_raw(
-            self._hand, _JOINTS
-        )
-        (ox, ovx, *_), (oy, ovy, *_), (oa, ow, *_) = self._bullet.joint_states_raw(
-            self._object, _JOINTS
-        )
+        hx, hy, ha, hvx, hvy, hw, ox, oy, oa, ovx, ovy, ow = self._world.joint_states()
         hq, hdq = np.array([hx, hy, ha]), np.array([hvx, hvy, hw])
         oq, odq = np.array([ox, oy, oa]), np.array([ovx, ovy, ow])
         wrench = self.hand_wrench()
@@ -988,16 +958,16 @@ class SharedGraspSim:
         object_twist = np.array([c_h * vhx + s_h * vhy, -s_h * vhx + c_h * vhy, ow])
 
         # the contacts of the moment from the exact geometry (sgenv.geometry, MEASURE_GAP):
-        # every PyBullet point goes to the nearest of them on its body pair
+        # every point of the engine goes to the nearest of them on its body pair
         named = self._contact_model.detect(oq, hq, MEASURE_GAP)
         predicted = [(float(c.position[0]), float(c.position[1])) for c in named]
         n_c = len(named)
-        hand_body, obj_body = self._hand, self._object
-        candidates_of: dict[int, list[int]] = {body: [] for body in self._tables}
-        candidates_of[hand_body] = []
+        # every point of a table slab or the hand goes to the nearest contact of the moment
+        candidates_of: dict[int, list[int]] = {k: [] for k in range(len(self._surfaces))}
+        candidates_of[HAND] = []
         for i, c in enumerate(named):
-            candidates_of[hand_body if c.group == "hand" else self._tables[c.surface]].append(i)
-        # accumulate PyBullet points per contact (plain floats: this loop is hot)
+            candidates_of[HAND if c.group == "hand" else c.surface].append(i)
+        # accumulate the engine's points per contact (plain floats: this loop is hot)
         force = [0.0] * n_c
         tan_x, tan_y = [0.0] * n_c, [0.0] * n_c  # friction force on the object, W
         pos_x, pos_y = [0.0] * n_c, [0.0] * n_c  # force-weighted location sums
@@ -1009,26 +979,12 @@ class SharedGraspSim:
         max_pen = 0.0
         radius = self._assign_radius
         hypot = math.hypot
-        # All points in PyBullet's internal pair order: normalOnB points into body A
-        # and the friction vector (lf1 d1 + lf2 d2) is the force on body A. A query
-        # with the bodies swapped flips the normal but not the friction vector, so
-        # read them unfiltered and orient each point by where the object is.
-        # Plain tuples in ContactPoint order: flag, body_a, body_b, link_a, link_b,
-        # position_on_a, position_on_b, normal_on_b, distance, normal_force,
-        # lateral_friction_1, lateral_dir_1, lateral_friction_2, lateral_dir_2.
-        for pt in self._bullet.contact_points_raw():
-            (_, body_a, body_b, _, _, pa, pb_, nb, distance, normal_force, f1, d1, f2, d2) = pt
-            if body_a == obj_body:
-                other, sign = body_b, 1.0
-            elif body_b == obj_body:
-                other, sign = body_a, -1.0
-            else:
-                continue
+        # RawContact: other body, location, normal into the object, normal force,
+        # friction force on the object (W), penetration (sgenv.physics)
+        for other, px, py, pnx, pny, normal_force, ffx, ffy, depth in self._world.contact_points():
             candidates = candidates_of.get(other)
             if candidates is None:
                 continue
-            px, py = 0.5 * (pa[0] + pb_[0]), 0.5 * (pa[2] + pb_[2])
-            depth = -distance if distance < 0.0 else 0.0
             if depth > max_pen:
                 max_pen = depth
             best, best_d = -1, radius
@@ -1042,13 +998,13 @@ class SharedGraspSim:
                 continue
             i = best
             force[i] += normal_force
-            tan_x[i] += sign * (f1 * d1[0] + f2 * d2[0])
-            tan_y[i] += sign * (f1 * d1[2] + f2 * d2[2])
+            tan_x[i] += ffx
+            tan_y[i] += ffy
             weight = normal_force + _TINY_WEIGHT
             pos_x[i] += weight * px
             pos_y[i] += weight * py
-            nrm_x[i] += weight * sign * nb[0]
-            nrm_y[i] += weight * sign * nb[2]
+            nrm_x[i] += weight * pnx
+            nrm_y[i] += weight * pny
             wsum[i] += weight
             if depth > pen[i]:
                 pen[i] = depth
@@ -1090,8 +1046,8 @@ class SharedGraspSim:
         # the initial scene's contacts (fixed order and length): their features' states, or
         # separated at the feature's predicted location once it left the contact of the moment
         by_name = {ct.name: ct for ct in moment}
-        obj_pose = _Pose2.from_array(oq)
-        hand_pose = _Pose2.from_array(hq)
+        obj_pose = _Pose2(ox, oy, oa)  # = _Pose2.from_array(oq), without the round trip
+        hand_pose = _Pose2(hx, hy, ha)
         contacts = []
         for spec, name in zip(self._specs, self._initial_names, strict=True):
             ct = by_name.get(name)

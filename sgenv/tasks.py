@@ -87,6 +87,15 @@ flip's ``{palm_width: 0.174, friction_anchor: true}``). The env built for the ta
 (:class:`sgenv.env.SharedGraspEnv`) applies them on top of its ``sim_config`` (the
 settings' ``sim`` section): the task's values win (:meth:`Task.sim_config`).
 
+Tasks inferred from a scene's goal
+----------------------------------
+:func:`task_for_scene` (``sgenv run SCENE`` without ``--task``): the scene's default
+bundled task, or, when no bundled task runs on the scene, :func:`infer_task`: the
+object motion the scene's goal fixes (:func:`goal_motion`: a rotation at ``w``, or a
+point's translation at ``v``), target ``rate x INFERRED_NOMINAL_DURATION``, time limit
+``INFERRED_TIME_MARGIN`` times that, built by :func:`task_from_dict` as a file is; a
+goal that fixes no nonzero object motion is a TaskError naming the rows it needs.
+
 Episode end (Gymnasium semantics): terminated with success, terminated with
 failure (dropped, tilted, moved backwards, criteria not met), or truncated (a
 stage's time budget ran out). Reward per period: the increment of the stage's
@@ -151,9 +160,17 @@ __all__ = [
     "TaskError",
     "TaskRun",
     "TaskStatus",
+    "INFERRED_NOMINAL_DURATION",
+    "INFERRED_REQUIREMENT",
+    "INFERRED_TIME_MARGIN",
+    "INFERRED_TRANSLATION_TILT",
+    "GoalMotion",
     "default_task",
     "get_task",
+    "goal_motion",
+    "infer_task",
     "load_task",
+    "task_for_scene",
     "task_from_dict",
     "task_names",
 ]
@@ -929,6 +946,228 @@ def default_task(scene: Scene) -> Task:
         return on_scene[0]
     known = ", ".join(t.name for t in on_scene) or ", ".join(task_names())
     raise TaskError("task", f"scene {scene.name!r} has no default task; choose one of {known}")
+
+
+# ------------------------------------------------------------ inferred tasks
+#: Nominal duration (s) of a task inferred from a scene's goal: its target is the
+#: goal's rate times this (the bundled finger-slide: 0.1 m/s x 0.5 s = 5 cm).
+INFERRED_NOMINAL_DURATION = 0.5
+#: An inferred task's time limit, as a multiple of its nominal duration: the margin of
+#: the bundled tasks (pivot-slide: 1.2 s for 0.3 rad at 0.5 rad/s), for tracking lag.
+INFERRED_TIME_MARGIN = 2.0
+#: Turn (rad) an inferred translation may make before it fails ("tilted"), as the
+#: bundled slides: the end condition measures the object's centre, which moves with
+#: the goal's point only while the object does not turn.
+INFERRED_TRANSLATION_TILT = 0.05
+#: A goal rate (rad/s or m/s) at most this is zero: right-hand sides are written
+#: numbers, and a zero written with round-off must not become a task of 1e-17 rad.
+INFERRED_ZERO_RATE = 1e-9
+#: What a task inferred from a goal needs (the end of the error when none can be).
+INFERRED_REQUIREMENT = (
+    "a task needs a goal row that fixes the object's rotation rate "
+    "([0, 0, 1, 0, 0, 0] V = w) or the velocity of an object point p along a direction d "
+    "([d_x, d_y, p_x d_y - p_y d_x, 0, 0, 0] V = v), with w or v nonzero; "
+    "or give one with --task (see `sgenv tasks`)"
+)
+
+
+@dataclass(frozen=True)
+class GoalMotion:
+    """The object motion a scene's goal ``G V = b`` prescribes (:func:`goal_motion`).
+
+    Attributes
+    ----------
+    kind : {"rotation", "translation"}
+    rate : float
+        rad/s (signed, counter-clockwise positive) for a rotation; m/s (> 0) for a
+        translation.
+    direction : tuple of float or None
+        Translation: unit direction of the motion in W (at the scene's hand pose).
+    point : tuple of float or None
+        Translation: the object point (in H) whose velocity the goal fixes (the
+        object's centre when the goal fixes the rotation rate too).
+    rotation_fixed : bool
+        The goal fixes the object's rotation rate (for a translation: at zero).
+    rows : tuple of int
+        The goal rows (0-based) whose combination fixes this motion.
+    """
+
+    kind: str
+    rate: float
+    direction: tuple[float, float] | None = None
+    point: tuple[float, float] | None = None
+    rotation_fixed: bool = True
+    rows: tuple[int, ...] = ()
+
+    def describe(self) -> str:
+        """E.g. ``"rotation: the object turns at +0.5 rad/s (goal rows 0, 1)"``."""
+        rows = f"goal row{'s' if len(self.rows) != 1 else ''} {', '.join(map(str, self.rows))}"
+        if self.kind == "rotation":
+            return f"rotation: the object turns at {self.rate:+g} rad/s ({rows})"
+        assert self.direction is not None and self.point is not None
+        d = ", ".join(f"{x:.4g}" for x in self.direction)
+        p = ", ".join(f"{0.0 if abs(x) < _SHOW_ZERO else x:.4g}" for x in self.point)
+        where = "centre" if self.rotation_fixed else f"point at [{p}] in H"
+        free = "" if self.rotation_fixed else "; its rotation is left free"
+        return f"translation: the object's {where} moves at {self.rate:g} m/s along [{d}] in W ({rows}{free})"
+
+
+_SHOW_ZERO = 1e-12  # m: printed coordinates below this are round-off of exact zeros
+
+
+def _row_space(a: np.ndarray) -> np.ndarray:
+    """Orthonormal basis (rows) of the row space of ``a`` (rank: :data:`GOAL_RANK_TOLERANCE`)."""
+    if a.size == 0:
+        return np.zeros((0, a.shape[1]))
+    _, s, vt = np.linalg.svd(a)
+    return vt[: int(np.sum(s > GOAL_RANK_TOLERANCE * max(1.0, float(np.abs(a).max()))))]
+
+
+def _null_space(a: np.ndarray) -> np.ndarray:
+    """Orthonormal basis (rows) of the null space of ``a`` (``a`` has n columns)."""
+    n = a.shape[1]
+    if a.size == 0:
+        return np.eye(n)
+    _, s, vt = np.linalg.svd(a)
+    return vt[int(np.sum(s > GOAL_RANK_TOLERANCE * max(1.0, float(np.abs(a).max())))) :]
+
+
+def _tidy(x: float) -> float:
+    """``x`` to 12 significant digits: the pseudo-inverse's round-off (1e-16 relative) off."""
+    return float(f"{x:.12g}")
+
+
+def goal_motion(scene: Scene) -> GoalMotion:
+    """Solve the scene's goal ``G V = b`` for the object twist components it fixes.
+
+    A functional ``r . v_O`` is fixed by the goal exactly when ``[r, 0]`` lies in G's
+    row space: then every V with ``G V = b`` gives it the same value (the hand's twist
+    and what the goal leaves free do not matter). A fixed nonzero rotation rate ``w``
+    is a rotation. Otherwise the linear velocity: with ``w`` fixed (at zero) the goal
+    fixes the velocity of the object's centre along the directions its rows name; with
+    ``w`` free it fixes, per direction, the velocity of the object points on a line
+    (one row) or of a single point (two rows): the point nearest the object's centre.
+
+    Raises
+    ------
+    TaskError
+        ``"<scene>: goal: ..."``: no goal, or no nonzero object motion fixed
+        (ending in :data:`INFERRED_REQUIREMENT`).
+    """
+
+    def fail(problem: str) -> TaskError:
+        return TaskError(
+            "goal",
+            f"no bundled task runs on this scene and none can be inferred: the goal {problem}; "
+            f"{INFERRED_REQUIREMENT}",
+            source=scene.name,
+        )
+
+    if scene.goal is None:
+        raise fail("is missing")
+    scale = np.array([1.0, 1.0, scene.characteristic_length] * 2)  # scaled units (docs/method.md §4)
+    Gs = scene.goal.G_array * scale  # Gs (V / scale) = G V
+    V0 = scale * (np.linalg.pinv(Gs) @ scene.goal.b_array)  # a solution: the fixed parts agree for all
+    free = _null_space(Gs)[:, :3]  # rows: the object parts of the free directions (scaled)
+    fixed = _null_space(free) / scale[:3] if free.shape[0] else np.eye(3)  # rows r on v_O
+
+    def rows_of(r: np.ndarray) -> tuple[int, ...]:  # the goal rows combining into [r, 0]
+        weights = np.linalg.lstsq(Gs.T, np.concatenate([r, np.zeros(3)]) * scale, rcond=None)[0]
+        return tuple(int(i) for i in np.flatnonzero(np.abs(weights) > GOAL_RANK_TOLERANCE * np.abs(weights).max()))
+
+    if fixed.shape[0] == 0:
+        raise fail("fixes no object velocity (its rows act on the hand's twist v_H only, or on v_O and v_H together)")
+    rotation_fixed = free.shape[0] == 0 or float(np.abs(free[:, 2]).max()) <= GOAL_RANK_TOLERANCE
+    omega = _tidy(float(V0[2]))
+    if rotation_fixed and abs(omega) > INFERRED_ZERO_RATE:
+        return GoalMotion("rotation", omega, rows=rows_of(np.array([0.0, 0.0, 1.0])))
+    directions = _row_space(fixed[:, :2])  # rows: the fixed linear directions (in H)
+    if directions.shape[0] == 0:
+        raise fail("fixes only the object's rotation rate, at 0 rad/s, and no point's velocity")
+    centre = np.zeros(2)
+    if scene.object is not None:
+        offset = np.asarray(scene.object.pose.position, dtype=float) - np.asarray(scene.hand.position)
+        centre = scene.hand.rotation.T @ offset
+    point = centre
+    if not rotation_fixed:  # rows [a, c] fix the velocity along a of the points with p x a = c
+        n = np.stack([fixed[:, 1], -fixed[:, 0]], axis=1)  # p x a = p . (a_y, -a_x)
+        point = centre + np.linalg.lstsq(n, fixed[:, 2] - n @ centre, rcond=None)[0]
+    velocity = V0[:2] + V0[2] * np.array([-point[1], point[0]])  # of the point, in H
+    u = directions.T @ (directions @ velocity)  # its fixed part
+    rate = _tidy(float(np.linalg.norm(u)))
+    if rate <= INFERRED_ZERO_RATE:
+        raise fail("holds the object still (it fixes the object's velocity at zero)")
+    world = scene.hand.rotation @ (u / rate)
+    r = np.array([u[0], u[1], point[0] * u[1] - point[1] * u[0]]) / rate
+    return GoalMotion(
+        "translation",
+        rate,
+        (float(world[0]), float(world[1])),
+        (float(point[0]), float(point[1])),
+        rotation_fixed,
+        rows_of(r),
+    )
+
+
+def infer_task(scene: Scene) -> tuple[Task, GoalMotion]:
+    """A task for ``scene`` from its goal (:func:`goal_motion`), built as a task file is.
+
+    One stage with the scene's goal rows (``row``/``b``, in H); ``until`` the object
+    turned (rotation) or its centre moved (translation) by the rate times
+    :data:`INFERRED_NOMINAL_DURATION`; the time limit :data:`INFERRED_TIME_MARGIN` times
+    that; success: held at the end; failure: dropped for 3 periods, or turned outside
+    ``[-target, 2 target]`` (rotation, as pivot-slide) or beyond
+    :data:`INFERRED_TRANSLATION_TILT` (translation).
+
+    Raises
+    ------
+    TaskError
+        No task can be inferred (:func:`goal_motion`).
+    """
+    motion = goal_motion(scene)
+    assert scene.goal is not None
+    nominal = INFERRED_NOMINAL_DURATION
+    limit = INFERRED_TIME_MARGIN * nominal
+    if motion.kind == "rotation":
+        target = motion.rate * nominal
+        until: dict[str, Any] = {"object_angle": target}
+        tilted = sorted((-target, 2.0 * target))
+        what = f"target {target:+.4g} rad"
+    else:
+        assert motion.direction is not None
+        target = motion.rate * nominal
+        until = {"displacement": target, "direction": list(motion.direction)}
+        tilted = [-INFERRED_TRANSLATION_TILT, INFERRED_TRANSLATION_TILT]
+        what = f"target {target:.4g} m"
+    description = (
+        f"{motion.describe()}; {what} ({nominal:g} s at that rate), time limit {limit:g} s"
+    )
+    rows = [{"row": list(g), "b": v} for g, v in zip(scene.goal.G, scene.goal.b, strict=True)]
+    data = {
+        "name": f"{scene.name}-{motion.kind}",
+        "scene": scene.name,
+        "description": description,
+        "stages": [{"name": motion.kind, "goal": rows, "until": until, "duration": limit}],
+        "success": {"held": True},
+        "failure": {"dropped": 3, "tilted": tilted},
+    }
+    return task_from_dict(data, source=f"{scene.name} (task inferred from the goal)"), motion
+
+
+def task_for_scene(scene: Scene) -> tuple[Task, GoalMotion | None]:
+    """The scene's default bundled task, or (no bundled task runs on it) one inferred from its goal.
+
+    Returns the task and, when inferred, the goal's motion (None for a bundled task).
+
+    Raises
+    ------
+    TaskError
+        Several bundled tasks on the scene and none the default, or no task can be
+        inferred (:func:`infer_task`).
+    """
+    if any(load_task(n).scene == scene.name for n in task_names()):
+        return default_task(scene), None
+    return infer_task(scene)
 
 
 # ------------------------------------------------------------------ running

@@ -106,3 +106,24 @@ def test_command_bad_input_exits_2_with_one_line(args, needle):
     assert out.exit_code == 2, out.output
     lines = [ln for ln in out.output.splitlines() if ln.startswith("error:")]
     assert len(lines) == 1 and needle in lines[0], out.output
+
+
+def test_cube_push_on_the_rough_table_separates_phi_g_from_psi():
+    """cube-push runs at mu_e = 0.4 (TASK_PARAMETERS): there the x-velocity goal is solved
+    by the slide llff (larger Φ_g) and the pivot sfff (larger Ψ), so the Φ_g-only
+    baseline and the planner pick different modes; at the scene file's mu_e = 0.25 the
+    slide has both the larger Φ_g and the larger Ψ, and they agree."""
+    from sgenv.baselines import task_scene
+
+    goal = {"G": [[1, 0, 0, 0, 0, 0]], "b": [-0.02]}
+    g = Goal(((1.0, 0, 0, 0, 0, 0),), (-0.02,))
+    rough = task_scene("cube-push")
+    assert [c.friction for c in rough.environment] == [0.4, 0.4]
+    for scene, differ in ((rough, True), (load_scene("cube-palm"), False)):
+        solved = [c for c in select(scene, g).candidates if c.status == "solution"]
+        assert {c.mode for c in solved} == {"llff", "sfff"}
+        by_phi_g = max(solved, key=lambda c: c.phi_g).mode
+        by_psi = max(solved, key=lambda c: c.psi).mode
+        assert by_phi_g == "llff" and (by_psi == "sfff") == differ
+        assert PhiGOnlyPlanner().plan(scene, goal).best.mode == by_phi_g
+        assert baseline_planner("planner").plan(scene, goal).best.mode == by_psi

@@ -232,3 +232,69 @@ def test_interpreted_kernels_answer_as_the_compiled_ones_bit_for_bit():
         exec(_ANSWERS, {})
     assert compiled.getvalue() == interpreted
     assert '"best"' in interpreted  # the answers are there (not an empty run)
+
+
+def test_contact_rows_are_the_array_formulas_bit_for_bit():
+    # ContactSystem builds its rows on Python floats; the array formulas of
+    # contacts.py (left_tangent, friction_edges, contact_screw) and planar.py
+    # (adjoint, scale_wrench) must give the very same bits.
+    from planner_service.core.contacts import contact_screw, friction_edges, left_tangent
+    from planner_service.core.planar import adjoint, scale_wrench
+
+    rng = np.random.default_rng(3)
+    for k in range(40):
+        d = scene_to_dict(load_scene(example_names()[k % len(example_names())]))
+        d["hand"]["position"] = [float(x) for x in rng.normal(0.0, 0.05, 2)]
+        d["hand"]["angle"] = float(rng.uniform(-3.0, 3.0))
+        for group in ("environment", "hand"):
+            for c in d["contacts"][group]:
+                a = rng.uniform(0.0, 2 * np.pi)
+                c["normal"] = [float(np.cos(a)), float(np.sin(a))]
+                c["friction"] = float(rng.uniform(0.0, 2.0))
+        scene = scene_from_dict(d)
+        system = ContactSystem.from_scene(scene)
+        L = scene.characteristic_length
+
+        def rows(p, n, mu):
+            left, right = friction_edges(n, mu)
+            return [contact_screw(p, x) for x in (n, left_tangent(n), left, right)]
+
+        ad = adjoint(np.asarray(scene.hand.position), scene.hand.angle)
+        env = [
+            scale_wrench(r @ ad, L)
+            for r in rows(
+                scene.environment_positions, scene.environment_normals, scene.environment_friction
+            )
+        ]
+        hand = [
+            scale_wrench(r, L)
+            for r in rows(scene.hand_positions, scene.hand_normals, scene.hand_friction)
+        ]
+        expected = {
+            "env_normal": env[0],
+            "env_tangent": env[1],
+            "env_edges": np.stack((env[2], env[3]), axis=1),
+            "hand_normal": hand[0],
+            "hand_tangent": hand[1],
+            "hand_edges": -np.stack((hand[2], hand[3]), axis=1),
+        }
+        for field, want in expected.items():
+            got = getattr(system, field)
+            assert got.shape == want.shape and got.tobytes() == want.tobytes(), field
+
+
+def test_same_geometry_reuses_the_analysis_and_any_bit_of_change_does_not():
+    from planner_service.core.planner import analyze
+
+    clear_caches()
+    scene = load_scene("cube-palm")
+    a = analyze(scene)
+    assert analyze(load_scene("cube-palm")) is a  # equal geometry, another Scene object
+    d = scene_to_dict(scene)
+    d["contacts"]["environment"][0]["normal"] = [-0.0, 1.0]  # 0.0 == -0.0, other bits
+    signed = scene_from_dict(d)
+    assert analyze(signed) is not a
+    assert analyze(scene, characteristic_length=0.2) is not a
+    warm = select(signed)
+    clear_caches()
+    assert_same_selection(warm, select(signed))

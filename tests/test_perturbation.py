@@ -327,3 +327,33 @@ def test_unknown_bundled_name_and_out_of_bounds_perturbation():
     ):
         SimPerturbation(table_friction_scale=-1.0)
     assert "gravity" in FIELDS and "sensor_delay" in FIELDS
+
+
+def test_force_direction_error_turns_the_force_target_in_the_force_plane():
+    # llf-like split: force rows f_y and -tau/L, velocity row -v_x. With a zero reading the
+    # loop commands u_f = k_f * eta turned by theta (hand rotation in the (row 1, row 2)
+    # plane), so the twist is R_a^T [u_f; omega_av], its rotation unscaled by L
+    from sgenv.control import ControlGains, HybridForceVelocityController
+
+    L, k_f, theta = 0.15, 1.0e-3, 0.3
+    R = [[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]]
+    eta, omega = (-15.0, 3.0), 0.02
+    turned = (
+        math.cos(theta) * eta[0] - math.sin(theta) * eta[1],
+        math.sin(theta) * eta[0] + math.cos(theta) * eta[1],
+    )
+    u1, u2 = k_f * turned[0], k_f * turned[1]
+    expected = (-omega, u1, -u2 / L)
+    hfvc = Hfvc.from_scaled(R, 2, [omega], list(eta), L)
+    gains = SimPerturbation(force_direction_error=theta).apply(load_scene("cube-palm"))[2]
+    assert gains.force_direction_error == theta
+    ctl = HybridForceVelocityController(L, 1e-3, gains)
+    assert ctl.update(hfvc, (0.0, 0.0, 0.0)) == pytest.approx(expected, abs=1e-12)
+    # a 1-D force target has no direction to turn: the error changes nothing
+    one = Hfvc.from_scaled(R, 1, [0.0, omega], [eta[0]], L)
+    plain = HybridForceVelocityController(L, 1e-3, ControlGains())
+    turned_ctl = HybridForceVelocityController(L, 1e-3, gains)
+    reading = (0.3, -4.0, 0.01)
+    assert turned_ctl.update(one, reading) == plain.update(one, reading)
+    with pytest.raises(SettingsError, match="force_direction_error"):
+        SimPerturbation(force_direction_error=4.0)

@@ -78,7 +78,9 @@ def test_bundled_tasks_resolve_by_name_and_keep_the_scene_goals():
 def test_sgenv_tasks_lists_every_task_file():
     res = runner.invoke(app, ["tasks"])
     assert res.exit_code == 0
-    listed = [line.split()[0] for line in res.stdout.splitlines() if line.strip()]
+    table = res.stdout.split("\n\n")[0].splitlines()  # a header, the tasks; then notes
+    assert table[0].split()[0] == "task"
+    listed = [line.split()[0] for line in table[1:] if line.strip()]
     assert listed == task_names()
 
 

@@ -163,6 +163,42 @@ def test_log_dir_writes_one_replayable_mcap_per_trial(tmp_path):
         assert "steps: 3 " in out.stdout and f"seed {row['seed']}" in out.stdout
 
 
+def test_each_trial_log_records_exactly_the_perturbation_of_its_row(tmp_path):
+    """Read with the stock ``mcap`` reader, not sgenv's: the episode header and outcome
+    carry every SimPerturbation field, equal to the row's drawn values plus the nominal
+    defaults of the fields the randomization does not name; ``sgenv replay`` prints them."""
+    import dataclasses
+
+    from mcap.reader import make_reader
+
+    from sgenv.perturbation import SimPerturbation
+
+    res = runner.invoke(app, _trials_args("--log-dir", str(tmp_path / "logs")))
+    assert res.exit_code == 0, res.stderr
+    rows = json.loads(res.stdout)["rows"]
+    names = {f.name for f in dataclasses.fields(SimPerturbation)}
+    nominal = dataclasses.asdict(SimPerturbation())
+    for row in rows:
+        path = tmp_path / "logs" / f"trial-{row['trial']:04d}.mcap"
+        with open(path, "rb") as f:
+            headers = [
+                json.loads(message.data)
+                for _, channel, message in make_reader(f).iter_messages()
+                if channel.topic == "sgenv/episode"
+            ]
+        assert [h["event"] for h in headers] == ["start", "end"]
+        expected = {**nominal, **row["perturbation"]}
+        assert len(row["perturbation"]) >= 5  # the default file names many fields
+        for h in headers:
+            assert set(h["perturbation"]) == names
+            assert h["perturbation"] == expected
+        out = runner.invoke(app, ["replay", str(path)])
+        assert out.exit_code == 0, out.stderr
+        line = next(x for x in out.stdout.splitlines() if x.startswith("perturbation: "))
+        drawn = row["perturbation"]["table_friction_scale"]
+        assert f"table_friction_scale {drawn:.6g}" in line
+
+
 def _closed_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))

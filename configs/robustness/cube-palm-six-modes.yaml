@@ -15,6 +15,7 @@ entries:
 perturb:
   - table_friction_scale:0:2      # mu_e known to +-100 % (0: frictionless)
   - sensor_rotation:-1:1         # rad, the field's bound
+  - force_direction_error:-0.24:0.24 # rad: the HFVC's force target turned in its force plane (Phi_c's error)
   - external_force_y:-60:0        # N along gravity (the weight is 0.49 N)
 steps: 13
 trials: 3

@@ -16,6 +16,7 @@ entries:
 perturb:
   - table_friction_scale:0:2      # mu_e known to +-100 % (0: frictionless)
   - sensor_rotation:-1:1      # the field's bound: llf held to 0.6 rad
+  - force_direction_error:-1.2:1.2 # rad: llf's force plane (f_y, tau/L) cannot load the tangential force
   - external_force_y:-80:0    # llf held 30 N; its margin along gravity is ~33 N
 steps: 13
 trials: 3

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
 import typer
@@ -43,6 +45,28 @@ def _rejected_input(exc: BaseException) -> Any:
         return None
 
 
+def check_output_path(flag: str, path: str | os.PathLike[str]) -> Path:
+    """The file an output flag (``--plot``, ``--csv``, ``--log``, ...) will write, checked
+    before any work: missing folders are fine (the writers make them), but a folder on
+    the way that is a file, a path that is a folder or an unwritable folder is
+    :func:`fail` (``"<flag>: <path>: cannot write: <why>"``, exit 2)."""
+    target = Path(path)
+    problem = None
+    if target.is_dir():
+        problem = "is a folder"
+    else:
+        parent = target.parent
+        while not parent.exists() and parent != parent.parent:
+            parent = parent.parent
+        if not parent.is_dir():
+            problem = f"{parent} is a file, not a folder"
+        elif not os.access(parent, os.W_OK | os.X_OK):
+            problem = f"folder {parent} is not writable"
+    if problem is not None:
+        fail(f"{flag}: {target}: cannot write: {problem}")
+    return target
+
+
 def run_app(app: typer.Typer) -> NoReturn:
     """Run a typer ``app`` as a command: usage errors as one line, exit code 2.
 
@@ -52,6 +76,9 @@ def run_app(app: typer.Typer) -> NoReturn:
     """
     # Matched by class name: typer >= 0.29 vendors click (``typer._click``), older
     # typers raise click's own classes; both have these names.
+    from planner_service.core._jit import print_compile_notice
+
+    print_compile_notice()  # "compiling numeric kernels ..." on stderr, when they compile
     try:
         result = app(standalone_mode=False)
     except Exception as exc:
@@ -121,6 +148,12 @@ def positive_or_fail(name: str, value: float | None) -> float | None:
     return value
 
 
+#: Printed under a table that shows Φ_c = +inf (docs/method.md §7).
+INF_FOOTNOTE = "+inf: Φ_c = +∞ means no other compatible mode (docs/method.md §7)"
+#: Printed under a table that shows Φ_g = +inf (docs/method.md §6).
+INF_PHI_G_FOOTNOTE = "+inf: Φ_g = +∞ means the mode's cone has no facet (docs/method.md §5)"
+
+
 def _angle(x: float) -> str:
     return "+inf" if math.isinf(x) else f"{x:.4f}"
 
@@ -177,6 +210,11 @@ def print_selection(
             style="bold green" if selection.best is c else None,
         )
     console.print(table)
+    solutions = [c for c in selection.candidates if c.status == Status.SOLUTION]
+    if any(math.isinf(c.phi_c) for c in solutions):
+        console.print(INF_FOOTNOTE)
+    if any(math.isinf(c.phi_g) for c in solutions):
+        console.print(INF_PHI_G_FOOTNOTE)
     counts: dict[str, int] = {}
     for c in selection.candidates:
         counts[c.status] = counts.get(c.status, 0) + 1
@@ -218,6 +256,8 @@ def print_mode_table(table_data: ModeTable, n_env: int, console: Console | None 
     for r in rows:
         table.add_row(r.mode, "yes" if r.f_feasible else "no", _angle(r.phi_g))
     console.print(table)
+    if any(math.isinf(r.phi_g) for r in rows):
+        console.print(INF_PHI_G_FOOTNOTE)
     console.print(
         f"Contacts: e1..e{n_env} environment, then h1.. hand; letters "
         "s separate, f fixed, l slide left, r slide right."

@@ -18,7 +18,7 @@ from planner_service.cli.executors import (
     executor,
     progress,
 )
-from planner_service.cli.output import emit_json, fail, load_or_fail
+from planner_service.cli.output import check_output_path, emit_json, fail, load_or_fail
 from planner_service.core.errors import InputError
 from planner_service.core.parameter_range import ParameterRange, parameter_range
 from planner_service.core.parameters import ParameterSpace, parse_bound
@@ -89,6 +89,8 @@ def range_command(
     """Feasible-parameter map: Φ_g of a mode (and the nominal HFVC) over a box of parameters."""
     if plot is not None and plot.suffix.lower() not in PLOT_SUFFIXES:
         fail(f"--plot: {str(plot)!r} must end in one of {', '.join(PLOT_SUFFIXES)}")
+    if plot is not None:
+        check_output_path("--plot", plot)  # a folder on the way that is a file, ...: exit 2 now
     if samples is not None and grid is not None:
         fail("--samples, --grid: give one of them, not both")
     if samples is None and grid is None:

@@ -4,6 +4,8 @@ Kinds (drawn by :mod:`planner_service.figures`, imported only when the command r
 so the other commands do not pay for importing matplotlib):
 
 * ``scene`` — object, contacts, inward normals, friction cones, the hand frame;
+* ``frames`` — the frames W, O, H, normals and left tangents, velocity rows of the
+  environment contacts' points (docs/scenes.md);
 * ``cones`` — ``C_e``, ``C_h`` and ``C_m`` of ``--mode`` in the scaled wrench space;
 * ``projection`` — the projections onto the force-controlled subspace, the chosen
   force direction and Φ_c, for ``--mode`` or the mode Algorithm 1 selects.
@@ -22,7 +24,7 @@ from planner_service.cli.output import fail, load_or_fail
 from planner_service.core.errors import InputError
 
 #: The figure kinds of ``planner-service plot``.
-KINDS = ("scene", "cones", "projection")
+KINDS = ("scene", "frames", "cones", "projection")
 
 #: Suffixes of ``-o`` (kept equal to ``planner_service.figures.FORMATS``, which this
 #: module does not import at start-up; tests/test_figures.py checks they agree).
@@ -31,7 +33,7 @@ SUFFIXES = (".png", ".svg", ".pdf")
 
 def plot_command(
     scene: str = typer.Argument(..., help="Example name or scene file."),
-    kind: str = typer.Option(..., "--kind", "-k", help="scene, cones or projection."),
+    kind: str = typer.Option(..., "--kind", "-k", help="scene, frames, cones or projection."),
     mode: str | None = typer.Option(
         None,
         "--mode",
@@ -58,6 +60,8 @@ def plot_command(
     try:
         if kind == "scene":
             figures.plot_scene(s, output, mode=mode)
+        elif kind == "frames":
+            figures.plot_frames(s, output)
         elif kind == "cones":
             assert mode is not None
             figures.plot_cones(s, mode, output)

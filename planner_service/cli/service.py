@@ -67,9 +67,11 @@ def _serve(
     ),
 ) -> None:
     """Serve plan/modes/health queries over Zenoh until Ctrl-C or SIGTERM."""
-    from planner_service.cli.output import fail
+    from planner_service.cli.output import check_output_path, fail
     from planner_service.service.server import ServiceError, load_service_config, run_server
 
+    if log is not None:
+        check_output_path("--log", log)
     logging.basicConfig(
         level=logging.DEBUG if verbose else logging.INFO, stream=sys.stderr, format=LOG_FORMAT
     )

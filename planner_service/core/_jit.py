@@ -19,8 +19,12 @@ When kernels are compiled: loading the compiled kernels costs a process about
 interpreted they plan a bundled scene in a few tens of milliseconds. So a process runs
 its kernels interpreted until it has spent :data:`COMPILE_AFTER_SECONDS` in them, then
 compiles all of them at once (:func:`compile_kernels`); a one-shot command never pays
-numba, a long-running one pays it once. Both tiers must give the same answers bit for
-bit (tests/test_batch.py compares every bundled answer): kernels loop in a fixed order,
+numba, a long-running one pays it once. Both tiers give the same answers bit for bit on
+the bundled scenes (tests/test_batch.py compares every bundled answer); on perturbed
+scenes about 6 % of answers differ in the last bit (one ulp) of the hybrid servoing's
+``R_a`` and velocity rows, from the matrix products' summation order, and in 2 of 659
+checked answers a margin differs by a few ulps: the modes and their statuses are the
+same. To keep the tiers this close, kernels loop in a fixed order,
 call the C library's ``math`` functions (``math.asin``, not ``np.arcsin``: numpy's own
 vectorized versions differ from the C library in the last bit) and, for ``eigh`` and
 ``lstsq``, the same LAPACK routines (numpy's OpenBLAS interpreted, scipy's compiled;
@@ -44,6 +48,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import importlib
+import logging
 import os
 import sys
 import threading
@@ -73,6 +78,46 @@ COMPILE_AFTER_SECONDS = 0.3
 
 #: The compile policies ``PLANNER_SERVICE_JIT`` may name (module docstring).
 POLICIES = ("lazy", "eager", "off")
+
+#: Logged once per process (INFO, logger ``planner_service.core._jit``) when a kernel
+#: is about to be compiled because its on-disk cache has no code for it (a first run,
+#: or a kernel module changed); loads from the cache say nothing. The command lines
+#: print it on stderr (:func:`print_compile_notice`); a library stays silent unless its
+#: logging is configured.
+COLD_COMPILE_NOTICE = "compiling numeric kernels (once, about a minute) ..."
+_log = logging.getLogger(__name__)
+_announced = False
+
+
+def _cache_miss() -> None:
+    """A kernel missed the cache: numba compiles it next (the notice, once)."""
+    global _announced
+    if not _announced:
+        _announced = True
+        _log.info(COLD_COMPILE_NOTICE)
+
+
+#: Set to "1" by :func:`print_compile_notice`: the processes the command starts (planner
+#: processes compile in their own) print the notice too.
+NOTICE_ENV = "PLANNER_SERVICE_COMPILE_NOTICE"
+
+
+def print_compile_notice() -> None:
+    """Print :data:`COLD_COMPILE_NOTICE` on stderr when it is logged, in this process and
+    the processes it starts (for the CLIs; idempotent)."""
+    os.environ[NOTICE_ENV] = "1"
+    if any(getattr(h, "_compile_notice", False) for h in _log.handlers):
+        return
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    handler._compile_notice = True  # type: ignore[attr-defined]
+    _log.addHandler(handler)
+    _log.setLevel(logging.INFO)
+    _log.propagate = False  # a command's own logging set-up does not print it twice
+
+
+if os.environ.get(NOTICE_ENV) == "1":  # started by a command line
+    print_compile_notice()
 
 _HERE = Path(__file__).resolve().parent
 _stamp: bytes | None = None
@@ -136,6 +181,12 @@ def _numba() -> Callable[[F, bool], Any] | None:
 
         class _KernelCache(caching.FunctionCache):
             _impl_class = _KernelCacheImpl
+
+            def load_overload(self, sig: Any, target_context: Any) -> Any:
+                data = super().load_overload(sig, target_context)
+                if data is None:  # not cached: numba compiles it now
+                    _cache_miss()
+                return data
 
         from numba.extending import typeof_impl
 

@@ -22,12 +22,14 @@ wrenches (paper eq. ``cone Jh Je f``).
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from planner_service.core.planar import adjoint, cross, scale_wrench
+from planner_service.core.planar import adjoint, cross
 from planner_service.core.scene import DEFAULT_CHARACTERISTIC_LENGTH
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -142,23 +144,65 @@ class ContactSystem:
         characteristic_length : float
             ``L`` (m) of the torque/rotation scaling.
         """
-        L = float(characteristic_length)
-        ad = adjoint(hand_position, hand_angle)
+        p_e = np.asarray(env_positions, dtype=float).reshape(-1, 2)
+        p_h = np.asarray(hand_positions, dtype=float).reshape(-1, 2)
+        return cls._from_rows(
+            adjoint(hand_position, hand_angle),
+            _screw_rows(
+                p_e.tolist(),
+                np.asarray(env_normals, dtype=float).reshape(-1, 2).tolist(),
+                np.asarray(env_friction, dtype=float).reshape(-1).tolist(),
+            ),
+            _screw_rows(
+                p_h.tolist(),
+                np.asarray(hand_normals, dtype=float).reshape(-1, 2).tolist(),
+                np.asarray(hand_friction, dtype=float).reshape(-1).tolist(),
+            ),
+            p_e.shape[0],
+            p_h.shape[0],
+            float(characteristic_length),
+        )
 
-        def screws(positions, normals, friction):
-            """Screws of (normal, left tangent, left edge, right edge): (4, n, 3)."""
-            p = np.asarray(positions, dtype=float).reshape(-1, 2)
-            n = np.asarray(normals, dtype=float).reshape(-1, 2)
-            d = np.empty((4,) + n.shape)
-            d[0] = n
-            d[1] = left_tangent(n)
-            d[2], d[3] = friction_edges(n, np.asarray(friction, dtype=float).reshape(-1))
-            return contact_screw(p, d)
+    @classmethod
+    def from_scene(cls, scene: Scene, characteristic_length: float | None = None) -> ContactSystem:
+        """Build from a :class:`~planner_service.core.scene.Scene` (its ``L`` unless overridden).
 
-        # Environment rows on v_O (H coordinates) and wrenches in H: s · Ad_WH = (Ad_WHᵀ s)ᵀ.
-        # rows on unscaled twists become rows on scaled ones like wrenches scale: r D⁻¹
-        env = scale_wrench(screws(env_positions, env_normals, env_friction) @ ad, L)
-        hand = scale_wrench(screws(hand_positions, hand_normals, hand_friction), L)
+        The same numbers as :meth:`from_arrays` on the scene's arrays (one
+        implementation, :func:`_screw_rows` and :meth:`_from_rows`), without building them.
+        """
+        L = scene.characteristic_length if characteristic_length is None else characteristic_length
+        hand, env, hc = scene.hand, scene.environment, scene.hand_contacts
+        return cls._from_rows(
+            adjoint(np.asarray(hand.position), hand.angle),
+            _screw_rows(
+                [c.position for c in env], [c.normal for c in env], [c.friction for c in env]
+            ),
+            _screw_rows([c.position for c in hc], [c.normal for c in hc], [c.friction for c in hc]),
+            len(env),
+            len(hc),
+            float(L),
+        )
+
+    @classmethod
+    def _from_rows(
+        cls,
+        ad: np.ndarray,
+        env_rows: list[float],
+        hand_rows: list[float],
+        n_e: int,
+        n_h: int,
+        L: float,
+    ) -> ContactSystem:
+        """The system from the :func:`_screw_rows` of both groups and ``Ad_WH``: the
+        environment rows ``s · Ad_WH`` and every row scaled (``r D⁻¹``, like a wrench)."""
+        scale = np.array([1.0, 1.0, 1.0 / L])
+        env = (np.array(env_rows).reshape(4, n_e, 3) @ ad) * scale
+        inv_L = 1.0 / L
+        h = hand_rows
+        # scale_wrench of the hand screws, entry by entry: (x * 1.0, y * 1.0, tau * (1 / L)).
+        hand = np.array(
+            [(h[i] * 1.0, h[i + 1] * 1.0, h[i + 2] * inv_L) for i in range(0, len(h), 3)]
+        ).reshape(4, n_h, 3)
         return cls(
             env_normal=env[0],
             env_tangent=env[1],
@@ -169,18 +213,32 @@ class ContactSystem:
             characteristic_length=L,
         )
 
-    @classmethod
-    def from_scene(cls, scene: Scene, characteristic_length: float | None = None) -> ContactSystem:
-        """Build from a :class:`~planner_service.core.scene.Scene` (its ``L`` unless overridden)."""
-        L = scene.characteristic_length if characteristic_length is None else characteristic_length
-        return cls.from_arrays(
-            np.asarray(scene.hand.position),
-            scene.hand.angle,
-            scene.environment_positions,
-            scene.environment_normals,
-            scene.environment_friction,
-            scene.hand_positions,
-            scene.hand_normals,
-            scene.hand_friction,
-            L,
+
+def _screw_rows(
+    positions: Sequence[Sequence[float]],
+    normals: Sequence[Sequence[float]],
+    friction: Sequence[float],
+) -> list[float]:
+    """Screws ``[d; p × d]`` of (normal, left tangent, left edge, right edge) of each
+    contact, direction-major and flattened (a (4, n, 3) array's entries), in the frame
+    of the positions.
+
+    The operations of :func:`left_tangent`, :func:`friction_edges` and
+    :func:`contact_screw` (``n ± μ t_L`` then ``· 1/√(1+μ²)``; ``p_x d_y − p_y d_x``),
+    done on Python floats: the same IEEE operations, so the same bits, at a fraction of
+    the cost of many small array operations for a handful of contacts.
+    """
+    per: list[list[float]] = [[], [], [], []]
+    for (px, py), (nx, ny), mu in zip(positions, normals, friction, strict=True):
+        px, py, nx, ny, mu = float(px), float(py), float(nx), float(ny), float(mu)
+        k = 1.0 / math.sqrt(1.0 + mu * mu)
+        tx, ty = -ny, nx
+        dirs = (
+            (nx, ny),
+            (tx, ty),
+            ((nx + mu * tx) * k, (ny + mu * ty) * k),
+            ((nx - mu * tx) * k, (ny - mu * ty) * k),
         )
+        for out, (dx, dy) in zip(per, dirs, strict=True):
+            out += (dx, dy, px * dy - py * dx)
+    return per[0] + per[1] + per[2] + per[3]

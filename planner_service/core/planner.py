@@ -7,13 +7,15 @@ environment all call these three functions.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import struct
 from dataclasses import dataclass
 from typing import Any
 
 from planner_service.core.contacts import ContactSystem
 from planner_service.core.errors import InfeasibleModeError, PlannerError
-from planner_service.core.modes import ImpossibleModeError, ModeError, ModeSpace
+from planner_service.core.modes import GROUP_CACHE_SIZE, ImpossibleModeError, ModeError, ModeSpace
 from planner_service.core.scene import (
     MAX_CHARACTERISTIC_LENGTH,
     MAX_FORCE_MAGNITUDE,
@@ -22,6 +24,7 @@ from planner_service.core.scene import (
     Scene,
 )
 from planner_service.core.wrench_stamping import (
+    SCENE_ANALYSES,
     Candidate,
     ModeAnalysis,
     Selection,
@@ -109,7 +112,37 @@ def analyze(scene: Scene, characteristic_length: float | None = None) -> ModeAna
         MIN_CHARACTERISTIC_LENGTH,
         MAX_CHARACTERISTIC_LENGTH,
     )
-    return ModeAnalysis(ModeSpace(ContactSystem.from_scene(scene, characteristic_length)))
+    L = scene.characteristic_length if characteristic_length is None else characteristic_length
+    key = _geometry_key(scene, L)
+    a = SCENE_ANALYSES.get(key)
+    if a is None:
+        a = SCENE_ANALYSES[key] = ModeAnalysis(ModeSpace(ContactSystem.from_scene(scene, L)))
+        while len(SCENE_ANALYSES) > GROUP_CACHE_SIZE:
+            with contextlib.suppress(KeyError):  # another thread dropped it first
+                SCENE_ANALYSES.popitem(last=False)
+    else:
+        with contextlib.suppress(KeyError):
+            SCENE_ANALYSES.move_to_end(key)
+    return a
+
+
+def _geometry_key(scene: Scene, characteristic_length: float) -> bytes:
+    """The exact bytes (signs of zero included) of everything a scene's
+    :class:`ContactSystem` depends on: L, the hand pose, the contact counts and each
+    contact's position, normal and μ."""
+    hand = scene.hand
+    env, hc = scene.environment, scene.hand_contacts
+    values = [
+        characteristic_length,
+        hand.position[0],
+        hand.position[1],
+        hand.angle,
+        len(env),
+        len(hc),
+    ]
+    for c in (*env, *hc):
+        values += (c.position[0], c.position[1], c.normal[0], c.normal[1], c.friction)
+    return struct.pack(f"{len(values)}d", *values)
 
 
 def analyze_mode(

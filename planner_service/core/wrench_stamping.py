@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 from collections import OrderedDict
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from enum import StrEnum
 from functools import cached_property
 from itertools import combinations_with_replacement
@@ -341,14 +341,21 @@ _ZERO_CONE = cone_from_generators(np.zeros((0, 3)))
 
 
 def clear_caches() -> None:
-    """Forget the replan caches (:meth:`GroupModes.cached` and the analyses of their pairs)."""
+    """Forget the replan caches (:meth:`GroupModes.cached`, the analyses of their pairs
+    and the planner's analyses by scene geometry, :data:`SCENE_ANALYSES`)."""
     _ANALYSIS_CACHE.clear()
     _GROUP_CACHE.clear()
+    SCENE_ANALYSES.clear()
 
 
 # ModeAnalysis.arrays of a pair of groups (both from GroupModes.cached when the scene
 # repeats its contacts): a new goal on the same contacts reuses the analysis.
 _ANALYSIS_CACHE: OrderedDict[tuple[GroupModes, GroupModes], _b.Analysis] = OrderedDict()
+
+#: :class:`ModeAnalysis` by the exact bytes of a scene's geometry (contacts, μ, hand
+#: pose, L), filled by :func:`planner_service.core.planner.analyze`: the same request
+#: again skips the contact rows and the group look-ups. Bounded like the group cache.
+SCENE_ANALYSES: OrderedDict[bytes, ModeAnalysis] = OrderedDict()
 
 
 def scaled_goal(
@@ -356,7 +363,8 @@ def scaled_goal(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Goal rows on the scaled ``V``: angular columns divided by ``L`` (docs/method.md §4)."""
     gs = np.array(G, dtype=float).reshape(-1, 6)
-    gs[:, [2, 5]] /= characteristic_length
+    gs[:, 2] /= characteristic_length  # two basic slices: cheaper than one fancy index
+    gs[:, 5] /= characteristic_length
     return gs, np.asarray(b, dtype=float).reshape(-1)
 
 
@@ -580,39 +588,32 @@ def _candidate(analysis: ModeAnalysis, st: _b.Stamps, k: int, force_magnitude: f
     if code not in (_b.SOLUTION, _b.PENDING):
         return Candidate(mode, _KERNEL_STATUS[code], phi_g)
     n_av = int(st.n_av[k])
-    servo = Hfvc.from_scaled(
-        st.R_a[k],
-        3 - n_av,
-        st.omega_av[k, :n_av],
-        np.zeros(3 - n_av),
-        analysis.system.characteristic_length,
-        validate=False,
-    )  # R_a orthonormal by construction (hybrid servoing)
+    n_af = 3 - n_av
+    L = analysis.system.characteristic_length
+    R = np.array(st.R_a[k])
     if code == _b.SOLUTION:  # n_af = 0 and no competitor
         eta = np.zeros(0)
         phi_c = math.inf
     else:
-        modes = analysis.space.modes
         lo, hi = int(st.compatible_offsets[k]), int(st.compatible_offsets[k + 1])
-        compatible = [modes[q] for q in st.compatible[lo:hi].tolist()]
-        p = servo.scaled_force_rows
+        p = R[:n_af]  # R_a^(af), the scaled force rows
         goal = angular_projection(analysis._cone_at(k), p)
-        others = [angular_projection(analysis.mode_cone(m), p) for m in compatible]
+        compatible = st.compatible[lo:hi].tolist()
         if goal.is_empty:
             # The goal's wrenches have no force-controlled component: only η_af = 0,
             # which every other compatible mode's cone contains as well.
             if compatible:
                 return Candidate(mode, Status.F_INDISTINGUISHABLE, phi_g)
-            eta, phi_c = np.zeros(servo.n_af), math.inf
+            eta, phi_c = np.zeros(n_af), math.inf
         else:
+            others = [angular_projection(analysis._cone_at(q), p) for q in compatible]
             choice = choose_force_direction(goal, others)
             if choice is None:
                 return Candidate(mode, Status.F_INDISTINGUISHABLE, phi_g)
             angle, phi_c = choice
-            eta = -force_magnitude * _direction(angle, servo.n_af)
-    hfvc = replace(
-        servo, eta_af=np.asarray(eta, dtype=float).reshape(servo.n_af)
-    )  # η_af completes the HFVC
+            eta = -force_magnitude * _direction(angle, n_af)
+    # R_a orthonormal by construction (hybrid servoing); η_af completes the HFVC.
+    hfvc = Hfvc.from_scaled(R, n_af, st.omega_av[k, :n_av], eta, L, validate=False)
     return Candidate(mode, Status.SOLUTION, phi_g, phi_c, min(phi_c, phi_g), hfvc)
 
 
@@ -661,20 +662,29 @@ def shared_grasping_control(
         k: _candidate(analysis, st, k, force_magnitude)
         for k in np.flatnonzero((status == _b.PENDING) | (status == _b.SOLUTION)).tolist()
     }
-    solution = np.zeros(n, np.bool_)
-    psi = np.zeros(n)
+    # The best: first in the order of _sort_candidates among the solutions with Ψ > 0
+    # (decreasing Ψ, then decreasing Φ_g, then mode order), found among the few
+    # finished candidates; the full order is built only with the candidates.
+    best_k = None
+    best_key: tuple[float, float, int] | None = None
     for k, c in finished.items():
-        if c.status == Status.SOLUTION:
-            solution[k] = True
-            psi[k] = c.psi
-    phi_g = np.where(status == _b.F_INFEASIBLE, 0.0, analysis.arrays.phi_g)
-    # Solutions by decreasing Ψ, then the others by decreasing Φ_g, ties in mode order
-    # (the order of _sort_candidates; lexsort is stable, its last key is the first).
-    order = np.lexsort((np.arange(n), -phi_g, -psi, ~solution)).tolist()
-    best_k = next((k for k in order if solution[k] and psi[k] > 0), None)
+        if c.status == Status.SOLUTION and c.psi > 0:
+            key = (-c.psi, -c.phi_g, k)
+            if best_key is None or key < best_key:
+                best_k, best_key = k, key
     best = None if best_k is None else finished[best_k]
 
     def build() -> tuple[Candidate, ...]:
+        solution = np.zeros(n, np.bool_)
+        psi = np.zeros(n)
+        for k, c in finished.items():
+            if c.status == Status.SOLUTION:
+                solution[k] = True
+                psi[k] = c.psi
+        phi_g = np.where(status == _b.F_INFEASIBLE, 0.0, analysis.arrays.phi_g)
+        # Solutions by decreasing Ψ, then the others by decreasing Φ_g, ties in mode
+        # order (the order of _sort_candidates; lexsort is stable, its last key is the first).
+        order = np.lexsort((np.arange(n), -phi_g, -psi, ~solution)).tolist()
         return tuple(
             finished[k] if k in finished else _candidate(analysis, st, k, force_magnitude)
             for k in order

@@ -104,7 +104,39 @@ def check_endpoints(endpoints: Sequence[str], where: str = "endpoint") -> tuple[
             scratch.insert_json5("connect/endpoints", json.dumps([endpoint]))
         except zenoh.ZError as exc:
             raise ZenohConfigError(f"{where}: {endpoint!r}: {zenoh_error_text(exc)}") from None
+        problem = _endpoint_problem(endpoint)
+        if problem:
+            raise ZenohConfigError(f"{where}: {endpoint!r}: {problem}")
     return out
+
+
+#: The link protocols of the zenoh Python wheel (others, e.g. serial, unixpipe, vsock,
+#: are not built into it: a session fails with "Unicast not supported").
+LINK_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")
+#: Those whose address is HOST:PORT.
+_SOCKET_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+_MAX_PORT = 65535
+
+
+def _endpoint_problem(endpoint: str) -> str:
+    """What is wrong with an endpoint Zenoh's parser accepted ('' when nothing):
+    an unknown protocol, or a socket address without a valid HOST:PORT (Zenoh itself
+    only says so when the session opens, with a Rust source path)."""
+    protocol, _, rest = endpoint.partition("/")
+    address = re.split(r"[?#]", rest, maxsplit=1)[0]
+    if protocol not in LINK_PROTOCOLS:
+        return f"unknown protocol {protocol!r} (use one of {', '.join(LINK_PROTOCOLS)})"
+    if protocol not in _SOCKET_PROTOCOLS:
+        return ""
+    example = f"e.g. {protocol}/127.0.0.1:7447"
+    host, sep, port = address.rpartition(":")
+    if not sep or not host:
+        return f"needs HOST:PORT after {protocol}/ ({example})"
+    if host.startswith("[") != host.endswith("]") or (":" in host and not host.startswith("[")):
+        return f"host {host!r}: an IPv6 address goes in brackets ({protocol}/[::1]:7447)"
+    if not port.isdigit() or int(port) > _MAX_PORT:
+        return f"port {port!r} must be a number from 0 to {_MAX_PORT} ({example})"
+    return ""
 
 
 def load_zenoh_file(path: str | os.PathLike[str]) -> zenoh.Config:

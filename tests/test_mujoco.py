@@ -1,0 +1,206 @@
+"""The MuJoCo engine behind SharedGraspSim (sgenv.mujoco_sim): physics by hand, tasks on both engines."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from planner_service.core.errors import SettingsError
+from planner_service.core.local import LocalPlanner
+from planner_service.core.scene import load_scene
+from sgenv.env import SharedGraspEnv
+from sgenv.loop import run_episode
+from sgenv.sim import SharedGraspSim, SimBuildError, SimConfig, SimDisturbance
+
+MUJOCO = SimConfig(engine="mujoco")
+G = 9.81  # m/s^2, SimConfig's default gravity
+# Relative tolerance of a force balance: MuJoCo's soft contacts settle to the static
+# solution within solver precision; 1 % leaves room for the residual 2 ms transient.
+FORCE_RTOL = 1e-2
+# A sticking block must not move more than this in 0.3 s (m): 0.1 mm, 1/20 of the
+# 2 mm/s sliding tolerance integrated over the same time.
+STICK_TOLERANCE = 1e-4
+# A sliding contact's friction force must be mu N within this (the issue's number).
+FRICTION_RTOL = 2e-2
+MIN_AGREEMENT = 0.95  # as tests/test_tasks.py: the bundled tasks' planned = realized share
+
+
+def _settle(sim: SharedGraspSim, seconds: float) -> None:
+    for _ in range(int(round(seconds / sim.time_step))):
+        sim.step([0.0, 0.0, 0.0])
+
+
+def test_table_carries_the_weight_at_rest():
+    """The block of step-crawl (0.2 kg) on its table: the table's normal forces sum to m g."""
+    scene = load_scene("step-crawl")
+    with SharedGraspSim(scene, MUJOCO) as sim:
+        _settle(sim, 0.3)
+        st = sim.state()
+    table = [c for c in st.contacts if c.name.startswith("environment")]
+    assert sum(c.normal_force for c in table) == pytest.approx(scene.object.mass * G, rel=FORCE_RTOL)
+    assert all(c.mode == "f" for c in table)
+    assert st.contacts[-1].normal_force < 1e-2  # the finger only touches
+    assert st.max_penetration < 1e-4  # stiff contacts: < 0.1 mm under the weight
+
+
+@pytest.mark.parametrize("ratio", [0.5, 1.5])
+def test_a_push_below_mu_m_g_sticks_and_above_slides(ratio):
+    """step-crawl's block (mu = 0.3): a horizontal push F = ratio mu m g at its centre.
+
+    Below the friction limit it stays; above it slides with a = (F - mu m g) / m, so
+    x(t) = a t^2 / 2 (the push is at the centre: friction at the bottom tips nothing
+    at this size, the moment F h/2 is far below m g w/2). The finger is lifted 1 cm
+    first and the push (an impulse wrench) starts after that."""
+    scene = load_scene("step-crawl")
+    mu, m = scene.environment[0].friction, scene.object.mass
+    force = ratio * mu * m * G
+    lift, seconds = 0.1, 0.3  # s
+    dist = SimDisturbance(
+        impulse_wrench=(force, 0.0, 0.0), impulse_start=lift, impulse_duration=seconds
+    )
+    with SharedGraspSim(scene, MUJOCO, disturbance=dist) as sim:
+        for _ in range(int(round(lift / sim.time_step))):
+            sim.step([0.0, 0.1, 0.0])
+        x0 = sim.state().object_pose[0]
+        _settle(sim, seconds)
+        st = sim.state()
+    dx = st.object_pose[0] - x0
+    if ratio < 1:
+        assert abs(dx) < STICK_TOLERANCE
+        # the table's friction balances the push: -F along x (t_L of the table is -x)
+        assert sum(c.tangential_force for c in st.contacts[:2]) == pytest.approx(force, rel=FORCE_RTOL)
+    else:
+        a = (force - mu * m * G) / m
+        assert dx == pytest.approx(0.5 * a * seconds**2, rel=2e-2)
+
+
+@pytest.mark.parametrize("speed", [0.05, 0.3])
+def test_a_block_coasting_under_a_push_of_mu_m_g_keeps_its_speed(speed):
+    """step-crawl's block (finger lifted) set sliding at ``speed`` and pushed with exactly
+    mu m g: Coulomb friction mu N balances the push, so x(t) = x0 + v t. The friction the
+    displacement implies, f = mu m g - 2 m (dx - v T) / T^2, is mu m g within 2 %."""
+    scene = load_scene("step-crawl")
+    mu, m = scene.environment[0].friction, scene.object.mass
+    seconds = 0.3
+    with SharedGraspSim(scene, MUJOCO) as sim:
+        for _ in range(100):  # lift the finger 1 cm
+            sim.step([0.0, 0.1, 0.0])
+        world = sim.world
+        x0 = sim.state().object_pose[0]
+        world.data.qvel[0] = speed  # the object's x joint (engine-specific: a MuJoCo test)
+        for _ in range(int(round(seconds / sim.time_step))):
+            world.push_object(mu * m * G, 0.0, 0.0)
+            sim.step([0.0, 0.0, 0.0])
+        dx = sim.state().object_pose[0] - x0
+    friction = mu * m * G - 2.0 * m * (dx - speed * seconds) / seconds**2
+    assert friction == pytest.approx(mu * m * G, rel=FRICTION_RTOL)
+
+
+def test_each_pair_has_the_scene_friction_whatever_the_geoms():
+    """MuJoCo combines geom frictions by max; the <pair>s set the scene's mu instead."""
+    scene = load_scene("finger-slide")
+    with SharedGraspSim(scene, MUJOCO) as sim:
+        model = sim.world.model
+        mus = {}
+        for k in range(model.npair):
+            names = {
+                mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g)
+                for g in (model.pair_geom1[k], model.pair_geom2[k])
+            }
+            # MuJoCo may order a pair's geoms by type; the object's are the box and its corners
+            (obj,) = {n for n in names if n.startswith("object")}
+            (other,) = names - {obj}
+            mus.setdefault(other, set()).add(
+                (float(model.pair_friction[k][0]), float(model.pair_friction[k][1]))
+            )
+            assert model.pair_dim[k] == 3
+            # the table touches the 4 corner spheres, the fingertip the box
+            assert (obj == "object") == (other == "hand")
+        assert model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
+        geom_mu = model.geom_friction[:, 0]
+    mu_e, mu_h = scene.environment[0].friction, scene.hand_contacts[0].friction
+    assert mus == {"table0": {(mu_e, mu_e)}, "hand": {(mu_h, mu_h)}}
+    assert max(geom_mu) != mu_e  # the max rule would have given another mu
+
+
+def test_the_wrist_reads_the_press_and_its_bias():
+    """A 5 mm/s press on cube-palm's cube: the wrist reads -(palm force) = -(table force - m g)
+    in H (fy < 0), plus a SimDisturbance sensor bias."""
+    scene = load_scene("cube-palm")
+    bias = (0.3, -0.2, 0.01)
+    with SharedGraspSim(scene, MUJOCO, disturbance=SimDisturbance(sensor_bias=bias)) as sim:
+        for _ in range(20):
+            sim.step([0.0, -0.005, 0.0])
+        _settle(sim, 0.05)
+        st = sim.state()
+    table = sum(c.normal_force for c in st.contacts[:2])
+    palm = sum(c.normal_force for c in st.contacts[2:])
+    assert palm > 1.0
+    assert table == pytest.approx(palm + scene.object.mass * G, rel=FORCE_RTOL)
+    assert st.hand_wrench[1] - bias[1] == pytest.approx(-palm, rel=FORCE_RTOL)
+    assert st.hand_wrench[0] - bias[0] == pytest.approx(0.0, abs=0.05)
+
+
+def test_engine_errors_name_the_field():
+    with pytest.raises(SettingsError, match="engine"):
+        SimConfig(engine="ode")  # type: ignore[arg-type]
+    with pytest.raises(SimBuildError, match="SimConfig.contact_stiffness: PyBullet's"):
+        SharedGraspSim(load_scene("cube-palm"), SimConfig(engine="mujoco", contact_stiffness=2e5))
+    with SharedGraspSim(load_scene("cube-palm"), MUJOCO) as sim:
+        assert sim.engine == "mujoco"
+        with pytest.raises(SimBuildError, match="pybullet_ids: only with engine pybullet"):
+            _ = sim.pybullet_ids
+
+
+def test_reset_is_deterministic_on_mujoco():
+    with SharedGraspSim(load_scene("cube-palm"), MUJOCO) as sim:
+        runs = []
+        for _ in range(2):
+            sim.reset(seed=0)
+            for _ in range(50):
+                sim.step([0.0, -0.01, 0.2])
+            runs.append(sim.state().object_pose)
+    assert np.array_equal(runs[0], runs[1])
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return LocalPlanner()
+
+
+# finger-slide and step-crawl are not here: on MuJoCo they reach their goal but their
+# planned sliding contacts are realized as separating in most periods (agreement 0.00
+# and 0.08), because a box sliding in MuJoCo rocks (docs/engines.md, "Status").
+@pytest.mark.slow
+@pytest.mark.parametrize("engine", ["pybullet", "mujoco"])
+@pytest.mark.parametrize("task", ["pivot-slide", "finger-pivot", "cube-flip"])
+def test_bundled_tasks_succeed_and_agree_on_both_engines(planner, task, engine):
+    env = SharedGraspEnv(task=task, sim_config=SimConfig(engine=engine))
+    assert env.sim.engine == engine
+    result = run_episode(env, planner, seed=0)
+    env.close()
+    assert result.success, result.reason
+    assert all(s["success"] for s in result.summary()["stages"])
+    assert not math.isnan(result.agreement())
+    assert result.agreement() >= MIN_AGREEMENT
+
+
+def test_cli_engine_option():
+    from typer.testing import CliRunner
+
+    from sgenv.cli import app
+
+    runner = CliRunner()
+    res = runner.invoke(
+        app, ["run", "finger-pivot", "--planner", "local", "--engine", "mujoco", "--json", "--steps", "3"]
+    )
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out["periods"] == 3
+    bad = runner.invoke(app, ["run", "finger-pivot", "--planner", "local", "--engine", "ode"])
+    assert bad.exit_code == 2
+    assert "--engine: must be pybullet or mujoco, got 'ode'" in bad.output
