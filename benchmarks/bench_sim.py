@@ -197,7 +197,9 @@ def main(argv: list[str] | None = None) -> int:
     global CONFIG
     CONFIG = SimConfig(engine=args.engine)
     if args.breakdown and args.engine != "pybullet":
-        print("bench_sim: --breakdown times PyBullet's parts (engine pybullet only)", file=sys.stderr)
+        print(
+            "bench_sim: --breakdown times PyBullet's parts (engine pybullet only)", file=sys.stderr
+        )
         return 2
     results = run(names, args.seconds, args.repeats)
     breakdown = {}

@@ -61,8 +61,11 @@ def _merge(old: dict, new: dict, order: list[str]) -> dict:
         m = dict(m)
         for key in ("break_away", "holds", "kept_mean"):
             m[key] = {**m[key], **{f: n[key][f] for f in fields}}
-        m["censored"] = [f for f in out["perturbations"] if f in (
-            set(m["censored"]) - set(fields)) | set(n["censored"])]
+        m["censored"] = [
+            f
+            for f in out["perturbations"]
+            if f in (set(m["censored"]) - set(fields)) | set(n["censored"])
+        ]
         modes.append(m)
     out["modes"] = modes
     return out
@@ -260,8 +263,7 @@ def tables(args: argparse.Namespace) -> None:
         print(
             "| Spearman ρ(Φ_c, break-away) | | | | | "
             + " | ".join(
-                _f(spearman(phi_c, [m["break_away"][f] for m in d["modes"]]), ".2f")
-                for f in fields
+                _f(spearman(phi_c, [m["break_away"][f] for m in d["modes"]]), ".2f") for f in fields
             )
             + " |"
         )

@@ -439,13 +439,25 @@ def plot_frames(scene: Scene, path: str | os.PathLike[str]) -> None:
             at = origin + 1.12 * size * rot[:, k] + 0.1 * size * rot[:, 1 - k] * (1 - 2 * k)
             ax.text(*_xy(at), f"${axis}_{name}$", color=colour, ha="center", va="center")
         ax.plot(*origin, "o", color=colour, ms=4)
-        ax.text(*_xy(origin - 0.16 * size * (rot[:, 0] + rot[:, 1])), name, color=colour,
-                ha="center", va="center", fontsize=11, fontweight="bold")
+        ax.text(
+            *_xy(origin - 0.16 * size * (rot[:, 0] + rot[:, 1])),
+            name,
+            color=colour,
+            ha="center",
+            va="center",
+            fontsize=11,
+            fontweight="bold",
+        )
 
     frame(np.zeros(2), np.eye(2), "W", "black", 0.6 * glyph)
     if scene.object is not None:
-        frame(np.asarray(scene.object.pose.position), scene.object.pose.rotation, "O", "#9467bd",
-              0.45 * glyph)
+        frame(
+            np.asarray(scene.object.pose.position),
+            scene.object.pose.rotation,
+            "O",
+            "#9467bd",
+            0.45 * glyph,
+        )
     frame(o_h, R, "H", "#d62728", 0.7 * glyph)
 
     tags = _contact_tags(len(env_p), len(hand_p))
@@ -457,20 +469,41 @@ def plot_frames(scene: Scene, path: str | os.PathLike[str]) -> None:
             arrow(p, 0.55 * glyph * n, colour)
             arrow(p, 0.55 * glyph * t, colour, "-|>", ls="--")
             ax.plot(*p, "o", color=colour, ms=6, mec="black", mew=0.6)
-            ax.text(*_xy(p + 0.45 * glyph * n - 0.12 * glyph * t), "n", color=colour,
-                    ha="center", va="center")
-            ax.text(*_xy(p + 0.45 * glyph * t + 0.1 * glyph * n), "$t_L$", color=colour,
-                    ha="center", va="center")
-            ax.text(*_xy(p - 0.3 * glyph * n - 0.25 * glyph * t), tags[k], color=colour,
-                    ha="center", va="center", fontweight="bold")
+            ax.text(
+                *_xy(p + 0.45 * glyph * n - 0.12 * glyph * t),
+                "n",
+                color=colour,
+                ha="center",
+                va="center",
+            )
+            ax.text(
+                *_xy(p + 0.45 * glyph * t + 0.1 * glyph * n),
+                "$t_L$",
+                color=colour,
+                ha="center",
+                va="center",
+            )
+            ax.text(
+                *_xy(p - 0.3 * glyph * n - 0.25 * glyph * t),
+                tags[k],
+                color=colour,
+                ha="center",
+                va="center",
+                fontweight="bold",
+            )
             k += 1
     # lever arms from H's origin to the environment contacts
     lines = ["velocity rows of the object point at each", "environment contact (v_O in H):"]
     for i, p in enumerate(env_p):
         r, row_x, row_y = _point_rows(scene, p)
         ax.plot(*zip(o_h, p, strict=True), ls=":", color=_COLOURS["grey"], lw=1.2)
-        ax.text(*_xy(o_h + 0.55 * (p - o_h)), f"$r_{{e{i + 1}}}$", color=_COLOURS["grey"],
-                ha="center", va="bottom")
+        ax.text(
+            *_xy(o_h + 0.55 * (p - o_h)),
+            f"$r_{{e{i + 1}}}$",
+            color=_COLOURS["grey"],
+            ha="center",
+            va="bottom",
+        )
         lines += [
             f"e{i + 1}: r = ({r[0]:.4g}, {r[1]:.4g}) m in H",
             f"  along x_H: {_row_text(row_x)}",
@@ -490,8 +523,16 @@ def plot_frames(scene: Scene, path: str | os.PathLike[str]) -> None:
         "W world, O object (box centre), H hand",
     ]
     side.axis("off")
-    note = side.text(0.0, 1.0, "\n".join(lines), va="top", ha="left", fontsize=9.5,
-                     family="monospace", transform=side.transAxes)
+    note = side.text(
+        0.0,
+        1.0,
+        "\n".join(lines),
+        va="top",
+        ha="left",
+        fontsize=9.5,
+        family="monospace",
+        transform=side.transAxes,
+    )
     note.set_in_layout(False)  # the side panel is only a text block: keep the plot's labels
     pad = 0.25 * extent
     ax.set_xlim(points[:, 0].min() - pad, points[:, 0].max() + pad)

@@ -21,7 +21,9 @@ Scenes. A task runs on its task file's scene, for a task of :data:`TASK_PARAMETE
 other values of that scene's parameters (docs/method.md §8 names): ``cube-push`` on a
 rougher table (μ_e = 0.4 instead of the cube-palm scene's 0.25), where ranking the
 solved modes by Φ_g and by Ψ picks different modes (the slide llff, Φ_g 0.161 but
-Φ_c 0.086, against the pivot sfff, Ψ 0.107). The planner and the simulation both see
+Φ_c 0.086, against the pivot sfff, Ψ 0.107); ``cube-push-offset`` with a 3 cm palm 6 mm
+left of the top face's centre on a table of μ_e = 0.3, where the same two modes part
+(llff Φ_g 0.113, Φ_c 0.059; sfff Ψ 0.078, Φ_c 0.143). The planner and the simulation both see
 that scene; every controller runs on it alike.
 
 Per task and baseline: the success rate with its Wilson 95 % interval
@@ -62,10 +64,24 @@ __all__ = [
 #: The controllers compared, in report order.
 BASELINES = ("position", "phi_g_only", "planner")
 #: The tasks of the comparison (issue 11 part 6).
-BASELINE_TASKS = ("pivot-slide", "finger-pivot", "step-crawl", "cube-flip", "cube-push")
+BASELINE_TASKS = (
+    "pivot-slide",
+    "finger-pivot",
+    "step-crawl",
+    "cube-flip",
+    "cube-push",
+    "cube-push-offset",
+)
 #: Scene parameters a task runs at instead of its scene file's values (module docstring).
 TASK_PARAMETERS: dict[str, dict[str, float]] = {
     "cube-push": {"env.0.friction": 0.4, "env.1.friction": 0.4},  # a rubber-like table
+    # a 3 cm palm 6 mm left of the top face's centre (contacts in H), a table of mu_e 0.3
+    "cube-push-offset": {
+        "env.0.friction": 0.3,
+        "env.1.friction": 0.3,
+        "hand.0.x": 0.009,
+        "hand.1.x": -0.021,
+    },
 }
 #: Trials per submitted chunk (a trial costs 0.1 s .. a few s for the cube flip).
 CHUNK_SIZE = 2

@@ -500,6 +500,9 @@ def trials(
     log_dir: str | None = typer.Option(
         None, "--log-dir", help="Write every trial's MCAP episode log (trial-NNNN.mcap) here."
     ),
+    engine: str = typer.Option(
+        "pybullet", "--engine", help="Physics engine: pybullet or mujoco (docs/engines.md)."
+    ),
     as_json: bool = typer.Option(False, "--json", help="Print only the JSON summary on stdout."),
 ) -> None:
     """Monte-Carlo trials of a task under randomized SIMULATED physics (sgenv/trials.py).
@@ -514,9 +517,13 @@ def trials(
     from sgenv.env import SharedGraspEnv
     from sgenv.geometry import ContactModel, parse_mode_argument
     from sgenv.perturbation import load_randomization
+    from sgenv.physics import Engine
+    from sgenv.sim import SimConfig
 
     if n_trials < 1:
         _fail(f"--trials: must be >= 1, got {n_trials}")
+    if engine not in ("pybullet", "mujoco"):
+        _fail(f"--engine: must be pybullet or mujoco, got {engine!r}")
     if seed < 0:
         _fail(f"--seed: must be >= 0, got {seed}")
     if steps is not None and steps < 1:
@@ -529,7 +536,8 @@ def trials(
         _fail(f"--dask-timeout: must be in (0, {MAX_DASK_TIMEOUT:g}] s, got {dask_timeout}")
     try:
         randomization = load_randomization(randomize)
-        env = SharedGraspEnv(scene, task)
+        sim_config = SimConfig(engine=cast(Engine, engine))
+        env = SharedGraspEnv(scene, task, sim_config=sim_config)
     except ValueError as exc:  # RandomizationError, TaskError, SceneError, SimBuildError
         _fail(str(exc))
     try:
@@ -542,7 +550,9 @@ def trials(
         # every range end must give a world the simulator can build
         for where, perturbation in randomization.extremes():
             try:
-                SharedGraspEnv(env.initial_scene, env.task, perturbation=perturbation).close()
+                SharedGraspEnv(
+                    env.initial_scene, env.task, perturbation=perturbation, sim_config=sim_config
+                ).close()
             except ValueError as exc:
                 raise ValueError(f"{randomization.source}: {where}: {exc}") from None
     except ValueError as exc:
@@ -563,6 +573,7 @@ def trials(
         randomization=randomization,
         steps=steps,
         log_dir=log_dir,
+        engine=cast(Engine, engine),
     )
     with (
         executor(workers, dask, dask_timeout) as pool,
@@ -746,7 +757,8 @@ def robustness(
 @app.command()
 def baselines(
     tasks: list[str] | None = typer.Argument(
-        None, help="Tasks (default: pivot-slide finger-pivot step-crawl cube-flip cube-push)."
+        None,
+        help="Tasks (default: pivot-slide finger-pivot step-crawl cube-flip cube-push cube-push-offset).",
     ),
     n_trials: int = typer.Option(20, "--trials", "-n", help="Trials per task and baseline."),
     seed: int = typer.Option(
@@ -874,14 +886,14 @@ def tasks(
     except ValueError as exc:  # a broken bundled task file
         _fail(str(exc))
     print(
-        f"{'task':<13} {'scene':<13} {'stages':<26} {'target per stage':<32} "
+        f"{'task':<16} {'scene':<13} {'stages':<26} {'target per stage':<32} "
         f"{'time limit':<22} goal rows"
     )
     for t in found:
         stages = ", ".join(s.name for s in t.stages)
         target, limit = _targets(t, period)
         rows = " | ".join(", ".join(r.template for r in s.rows) for s in t.stages)
-        print(f"{t.name:<13} {t.scene:<13} {stages:<26} {target:<32} {limit:<22} {rows}")
+        print(f"{t.name:<16} {t.scene:<13} {stages:<26} {target:<32} {limit:<22} {rows}")
         if not verbose:
             continue
         print(f"  {t.description}")

@@ -317,7 +317,9 @@ def replay_figure(ep: EpisodeLog) -> Figure:
 
     _plot_contact_forces(ep, t, ax_contact)
     _plot_modes(ep, ax_mode)
-    _plot_margins(ep, ax_margin, blended_transform_factory(ax_margin.transData, ax_margin.transAxes))
+    _plot_margins(
+        ep, ax_margin, blended_transform_factory(ax_margin.transData, ax_margin.transAxes)
+    )
     ax_margin.set_xlabel("simulated time (s)")
 
     pose = np.array([s.object_pose for s in steps], dtype=float).reshape(-1, 3)
@@ -388,7 +390,9 @@ def _plot_modes(ep: EpisodeLog, ax: Any) -> None:
     """Planned mode as a band, realized mode as dots, periods not as planned (``agrees``
     false: another mode, or the same letters over other contacts) as red crosses."""
     steps = ep.steps
-    modes = sorted({s.realized_mode for s in steps} | {s.planned_mode for s in steps if s.planned_mode})
+    modes = sorted(
+        {s.realized_mode for s in steps} | {s.planned_mode for s in steps if s.planned_mode}
+    )
     index = {m: i for i, m in enumerate(modes)}
     planned = np.array(
         [index[s.planned_mode] if s.planned_mode else np.nan for s in steps], dtype=float
@@ -397,18 +401,28 @@ def _plot_modes(ep: EpisodeLog, ax: Any) -> None:
     realized = np.array([index[s.realized_mode] for s in steps], dtype=float)
     ms = 5 if len(steps) <= 100 else 2
     if np.isfinite(planned).any():
-        ax.plot(t, planned, color="#1f77b4", lw=6, alpha=0.3, drawstyle="steps-mid", label="planned")
+        ax.plot(
+            t, planned, color="#1f77b4", lw=6, alpha=0.3, drawstyle="steps-mid", label="planned"
+        )
     ax.plot(t, realized, ls="none", marker="o", ms=ms, color="#333333", label="realized")
     differ = np.array([s.agrees is False for s in steps], dtype=bool)  # as in the summary
     if differ.any():
         ax.plot(
-            t[differ], realized[differ], ls="none", marker="x", ms=7, mew=1.5, color="#d62728",
+            t[differ],
+            realized[differ],
+            ls="none",
+            marker="x",
+            ms=7,
+            mew=1.5,
+            color="#d62728",
             label=f"not as planned ({int(differ.sum())} periods)",
         )
     ax.set_yticks(range(len(modes)), modes)
     ax.set_ylim(-0.6, len(modes) - 0.4)
     ax.set_ylabel("mode")
-    ax.set_title("contact modes (s separates, f fixed, l/r slides left/right)", fontsize=9, loc="left")
+    ax.set_title(
+        "contact modes (s separates, f fixed, l/r slides left/right)", fontsize=9, loc="left"
+    )
     ax.legend(loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize="x-small")
 
 
@@ -425,14 +439,31 @@ def _plot_margins(ep: EpisodeLog, ax: Any, top_edge: Any) -> None:
         infinite = has_plan & np.isnan(values)
         if np.isfinite(values).any():
             ax.plot(
-                t, values, color=colour, ls=ls, lw=lw, marker=marker, markevery=every, ms=5,
-                alpha=0.35 if key == "psi" else 1.0, solid_capstyle="butt", label=label, gid=key,
+                t,
+                values,
+                color=colour,
+                ls=ls,
+                lw=lw,
+                marker=marker,
+                markevery=every,
+                ms=5,
+                alpha=0.35 if key == "psi" else 1.0,
+                solid_capstyle="butt",
+                label=label,
+                gid=key,
             )
         if infinite.any():
             ax.plot(
-                t[infinite], np.full(int(infinite.sum()), INF_MARGIN_AXES_Y), transform=top_edge,
-                color=colour, ls="none", marker=r"$\infty$" if key != "phi_c" else "^",
-                markevery=every, ms=7, clip_on=False, label=f"{label.split(' ')[0]} = +∞",
+                t[infinite],
+                np.full(int(infinite.sum()), INF_MARGIN_AXES_Y),
+                transform=top_edge,
+                color=colour,
+                ls="none",
+                marker=r"$\infty$" if key != "phi_c" else "^",
+                markevery=every,
+                ms=7,
+                clip_on=False,
+                label=f"{label.split(' ')[0]} = +∞",
                 gid=f"{key}_inf",
             )
             if key == "phi_c":
@@ -480,10 +511,19 @@ def _plot_path(ep: EpisodeLog, pose: np.ndarray, ax: Any) -> None:
         start = obj["pose"]
         poses.insert(0, np.array([*start["position"], start["angle"]], dtype=float))
         times.insert(0, 0.0)
-        env = np.array([c["position"] for c in ep.start.scene["contacts"]["environment"]], dtype=float)
+        env = np.array(
+            [c["position"] for c in ep.start.scene["contacts"]["environment"]], dtype=float
+        )
         if len(env):
-            ax.plot(env[:, 0], env[:, 1], ls="none", marker="^", color="k", ms=6,
-                    label="environment contacts (scene)")
+            ax.plot(
+                env[:, 0],
+                env[:, 1],
+                ls="none",
+                marker="^",
+                color="k",
+                ms=6,
+                label="environment contacts (scene)",
+            )
     path = np.array(poses)
     ax.plot(path[:, 0], path[:, 1], color="#555555", lw=1.2, label="object centre")
     hand = np.array([s.hand_pose for s in ep.steps], dtype=float).reshape(-1, 3)
@@ -494,12 +534,17 @@ def _plot_path(ep: EpisodeLog, pose: np.ndarray, ax: Any) -> None:
         for j, k in enumerate(picks):
             outline = _box_outline(size, poses[k])
             colour = cmap(j / max(1, len(picks) - 1))
-            ax.plot(outline[:, 0], outline[:, 1], color=colour, lw=1.3, label=f"t = {times[k]:.2f} s")
+            ax.plot(
+                outline[:, 0], outline[:, 1], color=colour, lw=1.3, label=f"t = {times[k]:.2f} s"
+            )
             ax.plot([poses[k][0]], [poses[k][1]], marker="+", color=colour, ms=8)
     ax.set_anchor("N")  # the equal-aspect panel at the top of its slot, the legend below it
     below_label = offset_copy(ax.transAxes, fig=ax.figure, y=-PATH_LEGEND_DROP_PT, units="points")
     ax.legend(
-        loc="upper center", bbox_to_anchor=(0.5, 0.0), bbox_transform=below_label, ncol=2,
+        loc="upper center",
+        bbox_to_anchor=(0.5, 0.0),
+        bbox_transform=below_label,
+        ncol=2,
         fontsize="x-small",
     )
 

@@ -602,7 +602,11 @@ def _world_spec(scene: Scene, cfg: SimConfig, surfaces: list[_Surface]) -> World
         object_inertia=box.mass * (w * w + h * h) / 12.0,  # planar inertia about scene z
         tables=tuple(tables),
         hand=hand,
-        hand_start=(float(scene.hand.position[0]), float(scene.hand.position[1]), float(scene.hand.angle)),
+        hand_start=(
+            float(scene.hand.position[0]),
+            float(scene.hand.position[1]),
+            float(scene.hand.angle),
+        ),
     )
 
 
@@ -621,7 +625,8 @@ def _make_world(scene: Scene, cfg: SimConfig, spec: WorldSpec) -> PhysicsWorld:
         from sgenv.mujoco_sim import MujocoWorld
     except ImportError as exc:
         raise _fail(
-            scene, f"SimConfig.engine: mujoco needs the mujoco package (pip install 'sharedgrasp[mujoco]'): {exc}"
+            scene,
+            f"SimConfig.engine: mujoco needs the mujoco package (pip install 'sharedgrasp[mujoco]'): {exc}",
         ) from None
     return MujocoWorld(spec, cfg)
 
@@ -689,7 +694,9 @@ class SharedGraspSim:
         self.config = config or SimConfig()
         self.disturbance = disturbance or SimDisturbance()
         self._surfaces, self._n_hand = _check_scene(scene, self.config.engine)
-        self._world = _make_world(scene, self.config, _world_spec(scene, self.config, self._surfaces))
+        self._world = _make_world(
+            scene, self.config, _world_spec(scene, self.config, self._surfaces)
+        )
         self._rng = np.random.default_rng(seed)
         self._build()
 

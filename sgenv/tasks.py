@@ -1065,18 +1065,27 @@ def goal_motion(scene: Scene) -> GoalMotion:
 
     if scene.goal is None:
         raise fail("is missing")
-    scale = np.array([1.0, 1.0, scene.characteristic_length] * 2)  # scaled units (docs/method.md §4)
+    scale = np.array(
+        [1.0, 1.0, scene.characteristic_length] * 2
+    )  # scaled units (docs/method.md §4)
     Gs = scene.goal.G_array * scale  # Gs (V / scale) = G V
-    V0 = scale * (np.linalg.pinv(Gs) @ scene.goal.b_array)  # a solution: the fixed parts agree for all
+    V0 = scale * (
+        np.linalg.pinv(Gs) @ scene.goal.b_array
+    )  # a solution: the fixed parts agree for all
     free = _null_space(Gs)[:, :3]  # rows: the object parts of the free directions (scaled)
     fixed = _null_space(free) / scale[:3] if free.shape[0] else np.eye(3)  # rows r on v_O
 
     def rows_of(r: np.ndarray) -> tuple[int, ...]:  # the goal rows combining into [r, 0]
         weights = np.linalg.lstsq(Gs.T, np.concatenate([r, np.zeros(3)]) * scale, rcond=None)[0]
-        return tuple(int(i) for i in np.flatnonzero(np.abs(weights) > GOAL_RANK_TOLERANCE * np.abs(weights).max()))
+        return tuple(
+            int(i)
+            for i in np.flatnonzero(np.abs(weights) > GOAL_RANK_TOLERANCE * np.abs(weights).max())
+        )
 
     if fixed.shape[0] == 0:
-        raise fail("fixes no object velocity (its rows act on the hand's twist v_H only, or on v_O and v_H together)")
+        raise fail(
+            "fixes no object velocity (its rows act on the hand's twist v_H only, or on v_O and v_H together)"
+        )
     rotation_fixed = free.shape[0] == 0 or float(np.abs(free[:, 2]).max()) <= GOAL_RANK_TOLERANCE
     omega = _tidy(float(V0[2]))
     if rotation_fixed and abs(omega) > INFERRED_ZERO_RATE:
@@ -1086,7 +1095,9 @@ def goal_motion(scene: Scene) -> GoalMotion:
         raise fail("fixes only the object's rotation rate, at 0 rad/s, and no point's velocity")
     centre = np.zeros(2)
     if scene.object is not None:
-        offset = np.asarray(scene.object.pose.position, dtype=float) - np.asarray(scene.hand.position)
+        offset = np.asarray(scene.object.pose.position, dtype=float) - np.asarray(
+            scene.hand.position
+        )
         centre = scene.hand.rotation.T @ offset
     point = centre
     if not rotation_fixed:  # rows [a, c] fix the velocity along a of the points with p x a = c

@@ -32,10 +32,13 @@ from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from planner_service.core.sweeps import chunked_map
 from sgenv.perturbation import Randomization, load_randomization, trial_seed
+
+if TYPE_CHECKING:
+    from sgenv.physics import Engine
 
 __all__ = [
     "CONFIDENCE",
@@ -78,6 +81,8 @@ class TrialsSpec:
         Stop each episode after this many control periods.
     log_dir : str or None
         Write ``trial-<k>.mcap`` there.
+    engine : {"pybullet", "mujoco"}
+        The physics engine of every trial (docs/engines.md).
     """
 
     task: str
@@ -87,6 +92,7 @@ class TrialsSpec:
     randomization: Randomization = field(default_factory=lambda: load_randomization(None))
     steps: int | None = None
     log_dir: str | None = None
+    engine: Engine = "pybullet"
 
 
 @dataclass(frozen=True)
@@ -222,11 +228,14 @@ def run_trial(spec: TrialsSpec, trial: int) -> TrialRow:
     from sgenv.env import SharedGraspEnv
     from sgenv.episode_log import EpisodeLogger
     from sgenv.loop import run_episode
+    from sgenv.sim import SimConfig
 
     values = spec.randomization.draw_values(spec.seed, trial)
     perturbation = spec.randomization.draw(spec.seed, trial)
     seed = trial_seed(spec.seed, trial)
-    env = SharedGraspEnv(spec.scene, spec.task, perturbation=perturbation)
+    env = SharedGraspEnv(
+        spec.scene, spec.task, perturbation=perturbation, sim_config=SimConfig(engine=spec.engine)
+    )
     logger = EpisodeLogger(log_path(spec.log_dir, trial)) if spec.log_dir is not None else None
     try:
         result = run_episode(

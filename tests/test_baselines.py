@@ -3,6 +3,7 @@ trials under shared seeds, and the command's bad input."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 
@@ -127,3 +128,92 @@ def test_cube_push_on_the_rough_table_separates_phi_g_from_psi():
         assert by_phi_g == "llff" and (by_psi == "sfff") == differ
         assert PhiGOnlyPlanner().plan(scene, goal).best.mode == by_phi_g
         assert baseline_planner("planner").plan(scene, goal).best.mode == by_psi
+
+
+# The palm scenes of the two push tasks, written out from their task files' comments
+# (configs/tasks/cube-push*.yaml), not read from TASK_PARAMETERS: (mu_e, palm contact xs in H).
+_PUSH_SCENES = {
+    "cube-push": (0.4, (0.02175, -0.02175)),
+    "cube-push-offset": (0.3, (0.009, -0.021)),
+}
+#: Angles below this are one direction (radians; the projections are exact to ~1e-12).
+_SAME_ANGLE = 1e-9
+
+
+def _angle_to_cone(gens: np.ndarray, u: np.ndarray) -> float:
+    """Angle from unit ``u`` to cone(gens) in R^1 or R^2 (inf for {0}): 0 inside, else to
+    the nearest generator (a planar cone's boundary rays are generators)."""
+    nz = [g / np.linalg.norm(g) for g in gens if np.linalg.norm(g) > 1e-10]
+    if not nz:
+        return math.inf
+    if len(u) == 1:
+        return 0.0 if any(g[0] * u[0] > 0 for g in nz) else math.pi
+    for g in nz:
+        if abs(g[0] * u[1] - g[1] * u[0]) <= _SAME_ANGLE and g @ u > 0:
+            return 0.0
+    for g, h in itertools.combinations(nz, 2):
+        A = np.column_stack([g, h])
+        if abs(np.linalg.det(A)) > 1e-12 and np.all(np.linalg.solve(A, u) >= -1e-12):
+            return 0.0
+    return min(math.acos(max(-1.0, min(1.0, float(g @ u)))) for g in nz)
+
+
+@pytest.mark.parametrize("task", sorted(_PUSH_SCENES))
+def test_push_tasks_part_phi_g_and_psi_by_the_oracles(task):
+    """At the task's parameters the solved modes of the x-velocity goal are the slide llff
+    and the pivot sfff; recomputed by the oracles of tests/oracles.py from the raw
+    geometry (Φ_g from the mode cones, Φ_c as the angle from the HFVC's force direction to
+    the projections of the modes V-feasible under it, Ψ = min), llff has the larger Φ_g
+    and sfff the larger Ψ, so the Φ_g-only baseline and the planner choose differently."""
+    import oracles as O
+
+    from sgenv.baselines import TASK_PARAMETERS, task_scene
+
+    mu_e, xs = _PUSH_SCENES[task]
+    assert TASK_PARAMETERS[task]["env.0.friction"] == mu_e
+    env = [((0.02175, 0.0), (0.0, 1.0), mu_e), ((-0.02175, 0.0), (0.0, 1.0), mu_e)]
+    hand = [((x, 0.0), (0.0, -1.0), 1.2) for x in xs]
+    ref = O.oracle_system(env, hand, (0.0, 0.0435, 0.0), L=0.15)
+    modes = [
+        a + b
+        for a in O.brute_force_group_modes(*O.group_rows(ref, "env"))
+        for b in O.brute_force_group_modes(*O.group_rows(ref, "hand"))
+    ]
+    gens = {}
+    for m in modes:
+        Ge, Gh = O.mode_edges(ref, m)
+        if O.lp_f_feasible(Ge, Gh):
+            gens[m] = O.intersection_generators(Ge, Gh)
+    G = np.array([[1.0, 0, 0, 0, 0, 0]]) @ np.linalg.inv(O.scaling_matrix(ref.L))
+    b = np.array([-0.02])
+    scene = task_scene(task)
+    goal = Goal(((1.0, 0, 0, 0, 0, 0),), (-0.02,))
+    solved = {c.mode: c for c in select(scene, goal).candidates if c.status == "solution"}
+    assert set(solved) == {"llff", "sfff"}
+    phi_g, psi = {}, {}
+    for m, c in solved.items():
+        N, M = O.mode_constraints(m, ref.normal_rows, ref.tangent_rows)
+        assert O.lp_goal_reachable(N, M, G, b)
+        phi_g[m] = O.phi_g_oracle(*O.mode_edges(ref, m))
+        h = c.hfvc
+        R = np.asarray(h.R_a)
+        P = R[: h.n_af]
+        C = np.hstack([np.zeros((3 - h.n_af, 3)), R[h.n_af :]])
+        others = [  # the modes V-feasible under the HFVC (docs/method.md §7 item 3)
+            k
+            for k in gens
+            if k != m
+            and O.lp_v_feasible(
+                *O.mode_constraints(k, ref.normal_rows, ref.tangent_rows), C, h.omega_av
+            )
+        ]
+        eta = np.asarray(h.eta_af, dtype=float)
+        a = -eta / np.linalg.norm(eta)
+        phi_c = min((_angle_to_cone(gens[k] @ P.T, a) for k in others), default=math.inf)
+        psi[m] = min(phi_g[m], phi_c)
+        assert c.phi_g == pytest.approx(phi_g[m], abs=1e-6)
+        assert c.psi == pytest.approx(psi[m], abs=1e-6)
+    assert max(phi_g, key=phi_g.get) == "llff" and max(psi, key=psi.get) == "sfff"
+    goal_doc = {"G": [[1, 0, 0, 0, 0, 0]], "b": [-0.02]}
+    assert PhiGOnlyPlanner().plan(scene, goal_doc).best.mode == "llff"
+    assert baseline_planner("planner").plan(scene, goal_doc).best.mode == "sfff"

@@ -41,7 +41,9 @@ def test_table_carries_the_weight_at_rest():
         _settle(sim, 0.3)
         st = sim.state()
     table = [c for c in st.contacts if c.name.startswith("environment")]
-    assert sum(c.normal_force for c in table) == pytest.approx(scene.object.mass * G, rel=FORCE_RTOL)
+    assert sum(c.normal_force for c in table) == pytest.approx(
+        scene.object.mass * G, rel=FORCE_RTOL
+    )
     assert all(c.mode == "f" for c in table)
     assert st.contacts[-1].normal_force < 1e-2  # the finger only touches
     assert st.max_penetration < 1e-4  # stiff contacts: < 0.1 mm under the weight
@@ -72,7 +74,9 @@ def test_a_push_below_mu_m_g_sticks_and_above_slides(ratio):
     if ratio < 1:
         assert abs(dx) < STICK_TOLERANCE
         # the table's friction balances the push: -F along x (t_L of the table is -x)
-        assert sum(c.tangential_force for c in st.contacts[:2]) == pytest.approx(force, rel=FORCE_RTOL)
+        assert sum(c.tangential_force for c in st.contacts[:2]) == pytest.approx(
+            force, rel=FORCE_RTOL
+        )
     else:
         a = (force - mu * m * G) / m
         assert dx == pytest.approx(0.5 * a * seconds**2, rel=2e-2)
@@ -196,11 +200,46 @@ def test_cli_engine_option():
 
     runner = CliRunner()
     res = runner.invoke(
-        app, ["run", "finger-pivot", "--planner", "local", "--engine", "mujoco", "--json", "--steps", "3"]
+        app,
+        [
+            "run",
+            "finger-pivot",
+            "--planner",
+            "local",
+            "--engine",
+            "mujoco",
+            "--json",
+            "--steps",
+            "3",
+        ],
     )
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout.strip().splitlines()[-1])
     assert out["periods"] == 3
     bad = runner.invoke(app, ["run", "finger-pivot", "--planner", "local", "--engine", "ode"])
+    assert bad.exit_code == 2
+    assert "--engine: must be pybullet or mujoco, got 'ode'" in bad.output
+
+
+def test_trials_on_mujoco_draw_what_pybullet_draws():
+    # The draw depends on (seed, trial) only, not on the engine; each engine's own
+    # trials run to the task's success under the default randomization's first draws.
+    from typer.testing import CliRunner
+
+    from sgenv.cli import app
+
+    runner = CliRunner()
+    out = {}
+    for engine in ("pybullet", "mujoco"):
+        res = runner.invoke(
+            app, ["trials", "pivot-slide", "--trials", "2", "--engine", engine, "--json"]
+        )
+        assert res.exit_code == 0, res.output
+        out[engine] = json.loads(res.stdout)
+    assert [r["perturbation"] for r in out["mujoco"]["rows"]] == [
+        r["perturbation"] for r in out["pybullet"]["rows"]
+    ]
+    assert out["mujoco"]["successes"] == 2
+    bad = runner.invoke(app, ["trials", "pivot-slide", "--engine", "ode"])
     assert bad.exit_code == 2
     assert "--engine: must be pybullet or mujoco, got 'ode'" in bad.output

@@ -142,8 +142,7 @@ def test_finite_phi_c_drawn_in_its_own_style(log):
     half = len(ep.steps) // 2
     values = [0.2 + 0.01 * k for k in range(half)]
     ep.steps = [
-        dataclasses.replace(s, phi_c=values[k]) if k < half else s
-        for k, s in enumerate(ep.steps)
+        dataclasses.replace(s, phi_c=values[k]) if k < half else s for k, s in enumerate(ep.steps)
     ]
     ax = _axis(replay_figure(ep), "margin (rad)")
     by_gid = {ln.get_gid(): ln for ln in ax.lines}
