@@ -7,6 +7,8 @@ touch the repository), with the installed ``planner-service`` and ``sgenv`` of t
 interpreter. Long-running commands (``serve``, ``router``, ``sgenv bridge``) are
 started in the background, must still be running when the block's other commands
 are done, and are stopped at the end. Every other command must exit with 0.
+README's sample outputs (```console blocks) run the same way: their ``$`` commands in
+order, in one working directory, without what a pipe does to the shown output.
 docs/security.md's secured deployment runs in a folder holding the secrets its
 OpenSSL block makes. Blocks that run ``benchmarks/`` scripts are benchmarks, not
 tests (the brief's rule: Monte-Carlo runs and long sweeps are benchmark scripts).
@@ -46,6 +48,7 @@ DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 SECURITY = ROOT / "docs" / "security.md"
 BIN = Path(sys.executable).parent
 FENCE = re.compile(r"^```bash\n(.*?)^```", re.S | re.M)
+CONSOLE = re.compile(r"^```console\n(.*?)^```", re.S | re.M)
 ENDPOINT = re.compile(r"tcp/127\.0\.0\.1:(\d+)")
 # One command of the README at most runs a short episode sweep; a loaded 2-core CI
 # machine compiling kernels from cold needs well under this.
@@ -71,6 +74,23 @@ def _commands(block: str) -> list[list[str]]:
 def _fences(path: Path) -> list[tuple[int, str]]:
     text = path.read_text(encoding="utf-8")
     return [(text.count("\n", 0, m.start()) + 1, m.group(1)) for m in FENCE.finditer(text)]
+
+
+def _prompted(block: str) -> str:
+    """The ``$ `` command lines of a ```console block (with their continuations), the
+    part before a pipe (``| cut ...`` only trims what is shown)."""
+    lines, out, more = block.splitlines(), [], False
+    for line in lines:
+        if line.startswith("$ ") or more:
+            command = line[2:] if line.startswith("$ ") else line
+            more = command.rstrip().endswith("\\")
+            out.append(command.split(" | ")[0])
+    return "\n".join(out)
+
+
+def _console_commands(path: Path) -> list[list[str]]:
+    text = path.read_text(encoding="utf-8")
+    return [argv for m in CONSOLE.finditer(text) for argv in _commands(_prompted(m.group(1)))]
 
 
 def _blocks() -> list[tuple[str, list[list[str]]]]:
@@ -209,6 +229,20 @@ def _run_block(commands: list[list[str]], cwd: Path) -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("commands", [c for _, c in BLOCKS], ids=[n for n, _ in BLOCKS])
 def test_block_runs(commands: list[list[str]], tmp_path: Path) -> None:
+    _run_block(commands, _workdir(tmp_path))
+
+
+# The sample outputs (```console blocks) of README.md: their ``$`` commands, in order,
+# in one working directory (the replay sample reads the log the run before it wrote).
+# docs/scenes.md's are run by tests/test_scene_walkthrough.py.
+CONSOLE_DOCS = [ROOT / "README.md"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", CONSOLE_DOCS, ids=[p.name for p in CONSOLE_DOCS])
+def test_sample_output_commands_run(path: Path, tmp_path: Path) -> None:
+    commands = _console_commands(path)
+    assert len(commands) >= 10  # select, modes, stamp, optimize, ..., sgenv replay
     _run_block(commands, _workdir(tmp_path))
 
 
