@@ -161,7 +161,6 @@ def test_projection_with_competing_modes(tmp_path: Path):
             "-o: '{tmp}/x.jpg' has format '.jpg'",
         ),
         (["cube-palm", "--kind", "scene", "-o", "{tmp}/x"], "has no suffix"),
-        (["cube-palm", "--kind", "scene", "-o", "{tmp}/missing/x.png"], "does not exist"),
         (["cube-palm", "--kind", "cones"], "--mode: required"),
         (["cube-palm", "--kind", "cones", "--mode", "fxff"], "cube-palm: mode: unknown letter"),
         (["cube-palm", "--kind", "cones", "--mode", "fff"], "cube-palm: mode: 'fff' has 3 letters"),
@@ -178,6 +177,25 @@ def test_bad_input_exits_2_without_a_file(args: list[str], needle: str, tmp_path
     if "-o" not in args:
         args += ["-o", str(tmp_path / "figure.png")]
     check_bad(args, tmp_path, needle)
+
+
+def test_output_into_missing_folders_makes_them(tmp_path: Path):
+    out = tmp_path / "new" / "folder" / "scene.png"
+    res = run("cube-palm", "--kind", "scene", "-o", str(out))
+    assert res.exit_code == 0, res.output
+    check_image(out)
+
+
+def test_output_under_a_file_is_one_line_and_writes_nothing(tmp_path: Path):
+    blocker = tmp_path / "figure.png"
+    blocker.write_bytes(b"not a folder")
+    res = run("cube-palm", "--kind", "scene", "-o", str(blocker / "x.png"))
+    assert res.exit_code == 2, res.output
+    lines = res.stderr.strip().splitlines()
+    assert lines == [
+        f"error: -o: {blocker / 'x.png'}: cannot write: {blocker} is a file, not a folder"
+    ]
+    assert blocker.read_bytes() == b"not a folder" and list(tmp_path.iterdir()) == [blocker]
 
 
 def test_suffixes_agree_with_the_figure_module():

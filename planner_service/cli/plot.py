@@ -20,7 +20,7 @@ from pathlib import Path
 
 import typer
 
-from planner_service.cli.output import fail, load_or_fail
+from planner_service.cli.output import check_output_path, fail, load_or_fail
 from planner_service.core.errors import InputError
 
 #: The figure kinds of ``planner-service plot``.
@@ -48,9 +48,7 @@ def plot_command(
     if output.suffix.lower() not in SUFFIXES:
         given = f"format {output.suffix!r}" if output.suffix else "no suffix"
         fail(f"-o: {str(output)!r} has {given}; use one of {', '.join(SUFFIXES)}")
-    parent = output.parent if str(output.parent) else Path(".")
-    if not parent.is_dir():
-        fail(f"-o: directory {str(parent)!r} does not exist")
+    check_output_path("-o", output)  # missing folders are made, like --plot's
     if kind == "cones" and mode is None:
         fail("--mode: required for --kind cones (see `planner-service modes SCENE`)")
     s = load_or_fail(scene)

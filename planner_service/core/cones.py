@@ -217,12 +217,15 @@ def _complement(basis: np.ndarray) -> np.ndarray:
     for i in range(1, 3):
         if abs(u[i]) < abs(u[j]):
             j = i
-    e = np.zeros(3)
-    e[j] = 1.0
-    v = e - u[j] * u
-    v /= _norm3(v)
+    # v = e_j - u_j u, normalized (component by component: no temporary arrays)
+    uj = u[j]
+    v0 = (1.0 if j == 0 else 0.0) - uj * u[0]
+    v1 = (1.0 if j == 1 else 0.0) - uj * u[1]
+    v2 = (1.0 if j == 2 else 0.0) - uj * u[2]
+    n = np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+    v = (v0 / n, v1 / n, v2 / n)
     out = np.empty((2, 3))
-    out[0] = v
+    _set_row(out, 0, v)
     _set_row(out, 1, _cross3(u, v))
     return out
 
@@ -269,7 +272,7 @@ def _facets(g: np.ndarray, span: np.ndarray, tol: float) -> np.ndarray:
     d = span.shape[0]
     n = g.shape[0]
     buf = np.empty((2 * n * n + 2, 3))
-    dual = Halfspaces(g, np.zeros((0, 3)))  # directions on the non-negative side of all g
+    dual = Halfspaces(g, g[:0])  # directions on the non-negative side of all g
     k = 0
     if d == 1:
         u = span[0]
@@ -284,7 +287,7 @@ def _facets(g: np.ndarray, span: np.ndarray, tol: float) -> np.ndarray:
         for i in range(n):
             for j in range(i + 1, n):
                 k = _add_pm_cross(buf, k, g[i], g[j], dual, tol)
-    return buf[:k].copy()
+    return buf[:k]
 
 
 @kernel
@@ -309,7 +312,7 @@ def _rays(cone: Halfspaces, tol: float) -> tuple[np.ndarray, np.ndarray]:
     for i in range(m):
         for j in range(i + 1, m):
             k = _add_pm_cross(buf, k, planes[i], planes[j], pointed, tol)
-    return buf[:k].copy(), lin
+    return buf[:k], lin
 
 
 @kernel(inline=True)
