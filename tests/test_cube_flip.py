@@ -13,13 +13,12 @@ Expected values come from the geometry and the friction cones, not from the code
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from benchmark_scripts import load_benchmark
 
 from planner_service.core.planar import rotation
 from planner_service.core.planner import select
@@ -79,18 +78,8 @@ def test_corner_balance_window_is_the_table_friction_cone(side):
     assert {c.mode: str(c.status) for c in lost.candidates}["ff"] == "f_infeasible"
 
 
-def _design_module():
-    spec = importlib.util.spec_from_file_location(
-        "cube_flip_design", ROOT / "benchmarks" / "cube_flip_design.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_rehearsal_flips_the_cube_onto_its_adjacent_face_with_positive_margin():
-    design = _design_module()
+    design = load_benchmark("cube_flip_design")
     steps, samples, summary = design.rehearse()
     assert summary["problems"] == []
     assert len(steps) >= 4 * design.STEPS

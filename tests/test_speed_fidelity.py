@@ -9,34 +9,21 @@ the preload, the contact wrench equals the tared wrist sensor of the simulator.
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from benchmark_scripts import load_benchmark
 
 from planner_service.core.hfvc import Hfvc
 from sgenv.sim import ContactState
 
-ROOT = Path(__file__).resolve().parents[1]
 # N: the contact wrench and the tared sensor differ by the hand's (0.1 kg) and the
 # chain links' dynamics only, ~1e-3 N at rest (10 % of CONTACT_FORCE_TOLERANCE's scale).
 REST_WRENCH_TOLERANCE = 1e-2
 
 
-def _module():
-    spec = importlib.util.spec_from_file_location(
-        "speed_fidelity", ROOT / "benchmarks" / "speed_fidelity.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
-
-
-sf = _module()
+sf = load_benchmark("speed_fidelity")
 
 
 def _contact(name, position, normal, fn, ft):
