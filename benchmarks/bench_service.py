@@ -12,7 +12,9 @@ cube-palm:
   ``compute_ms``;
 * the round trip of a ``PlanRequest`` above the server's compute time (target,
   issue 3: <= 2 ms) at three layers (wire bytes; + reply validation; the full
-  ``client.plan`` returning library objects), with the costs that make it up;
+  ``client.plan`` returning library objects), with the costs that make it up
+  (``--in-process``: also ``client.plan`` on the server's own session, as
+  ``sgenv run`` asks its embedded planner);
 * sustained throughput (requests/s) with 1, 2 and 4 client threads, each with its
   own Zenoh session, closed loop.
 
@@ -443,6 +445,18 @@ def main() -> None:
             library.append((t4 - t3) / 1e3 - full.compute_ms * 1e3)
             server_compute.append(full.compute_ms * 1e3)
         round_trip_us = statistics.median(library) + statistics.median(server_compute)
+        # --in-process: the same client.plan on the server's own session (how sgenv
+        # queries its embedded planner): Zenoh routes it inside the process.
+        same_session: list[float] = []
+        if args.in_process:
+            with PlannerClient(key=KEY, timeout=REQUEST_TIMEOUT_S, session=server.session) as own:
+                for i in range(args.repeats + 1):
+                    t0 = time.perf_counter_ns()
+                    full = own.plan_reply(scene)
+                    Selection.from_dict(full.selection_dict())
+                    t1 = time.perf_counter_ns()
+                    if i:
+                        same_session.append((t1 - t0) / 1e3 - full.compute_ms * 1e3)
 
         # The pieces of the overhead (messages and conversions), measured alone.
         selection = local.plan(scene)
@@ -494,6 +508,11 @@ def main() -> None:
         print(
             f"{statistics.median(library) / 1e3:10.3f} ms    client.plan: + request encoding, Selection objects"
         )
+        if same_session:
+            print(
+                f"{statistics.median(same_session) / 1e3:10.3f} ms    client.plan on the server's "
+                "own session (no network link; sgenv's embedded planner)"
+            )
         print("  pieces, measured alone:")
         for name, us in pieces.items():
             print(f"{us / 1e3:10.3f} ms    {name}")

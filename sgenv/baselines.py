@@ -17,14 +17,13 @@ resets with :func:`~sgenv.perturbation.trial_seed` ``(s, k)``, as ``sgenv trials
     least-squares ``V*`` of ``N_m V = 0`` and the HFVC's velocity command (unique where
     the contacts and the command pin the hand), its hand part ``v_H``.
 
-Scenes. A task runs on its task file's scene, for a task of :data:`TASK_PARAMETERS` at
-other values of that scene's parameters (docs/method.md §8 names): ``cube-push`` on a
-rougher table (μ_e = 0.4 instead of the cube-palm scene's 0.25), where ranking the
-solved modes by Φ_g and by Ψ picks different modes (the slide llff, Φ_g 0.161 but
-Φ_c 0.086, against the pivot sfff, Ψ 0.107); ``cube-push-offset`` with a 3 cm palm 6 mm
-left of the top face's centre on a table of μ_e = 0.3, where the same two modes part
-(llff Φ_g 0.113, Φ_c 0.059; sfff Ψ 0.078, Φ_c 0.143). The planner and the simulation both see
-that scene; every controller runs on it alike.
+Scenes. A task runs on its task file's scene. ``cube-push`` runs on ``cube-palm-rough``
+(μ_e = 0.4 instead of cube-palm's 0.25), where ranking the solved modes by Φ_g and by
+Ψ picks different modes (the slide llff, Φ_g 0.161 but Φ_c 0.086, against the pivot
+sfff, Ψ 0.107); ``cube-push-offset`` on ``cube-palm-narrow`` (a 3 cm palm 6 mm left of
+the top face's centre, μ_e = 0.3), where the same two modes part (llff Φ_g 0.113,
+Φ_c 0.059; sfff Ψ 0.078, Φ_c 0.143). The planner and the simulation both see that
+scene; every controller runs on it alike.
 
 Per task and baseline: the success rate with its Wilson 95 % interval
 (:func:`sgenv.trials.wilson_interval`), the mean agreement and the failures by reason
@@ -51,14 +50,12 @@ from sgenv.trials import TrialRow, TrialsSummary
 __all__ = [
     "BASELINES",
     "BASELINE_TASKS",
-    "TASK_PARAMETERS",
     "BaselinesResult",
     "PhiGOnlyPlanner",
     "PositionControlPlanner",
     "baseline_planner",
     "hand_twist",
     "run_baselines",
-    "task_scene",
 ]
 
 #: The controllers compared, in report order.
@@ -72,17 +69,6 @@ BASELINE_TASKS = (
     "cube-push",
     "cube-push-offset",
 )
-#: Scene parameters a task runs at instead of its scene file's values (module docstring).
-TASK_PARAMETERS: dict[str, dict[str, float]] = {
-    "cube-push": {"env.0.friction": 0.4, "env.1.friction": 0.4},  # a rubber-like table
-    # a 3 cm palm 6 mm left of the top face's centre (contacts in H), a table of mu_e 0.3
-    "cube-push-offset": {
-        "env.0.friction": 0.3,
-        "env.1.friction": 0.3,
-        "hand.0.x": 0.009,
-        "hand.1.x": -0.021,
-    },
-}
 #: Trials per submitted chunk (a trial costs 0.1 s .. a few s for the cube flip).
 CHUNK_SIZE = 2
 
@@ -150,35 +136,6 @@ def baseline_planner(name: str) -> LocalPlanner:
 
 
 _PLANNERS: dict[str, LocalPlanner] = {}  # this process's planners, by baseline
-_SCENES: dict[str, Any] = {}  # this process's task scenes, by task
-
-
-def task_scene(task: str) -> Any:
-    """The scene ``task`` runs on: its task file's scene at :data:`TASK_PARAMETERS` ``[task]``."""
-    scene = _SCENES.get(task)
-    if scene is None:
-        from planner_service.core.parameters import ParameterSpace
-        from planner_service.core.scene import load_scene
-        from sgenv.tasks import load_task
-
-        scene = load_scene(load_task(task).scene)
-        params = TASK_PARAMETERS.get(task)
-        if params:
-            space = ParameterSpace.of(scene, list(params), field="TASK_PARAMETERS")
-            scene = space.scene_at(list(params.values()))
-        scene = _SCENES.setdefault(task, scene)
-    return scene
-
-
-def scene_label(task: str) -> str:
-    """The scene's name, with the parameters of :data:`TASK_PARAMETERS` if any."""
-    from sgenv.tasks import load_task
-
-    name = load_task(task).scene
-    params = TASK_PARAMETERS.get(task)
-    if not params:
-        return name
-    return f"{name} ({', '.join(f'{k}={v:g}' for k, v in params.items())})"
 
 
 @dataclass(frozen=True)
@@ -196,9 +153,7 @@ def _run(randomization: Randomization, seed: int, job: _Job) -> TrialRow:
         job.baseline, baseline_planner(job.baseline)
     )
     values = randomization.draw_values(seed, job.trial)
-    env = SharedGraspEnv(
-        task_scene(job.task), job.task, perturbation=randomization.draw(seed, job.trial)
-    )
+    env = SharedGraspEnv(None, job.task, perturbation=randomization.draw(seed, job.trial))
     reset_seed = trial_seed(seed, job.trial)
     try:
         result = run_episode(env, planner, seed=reset_seed)
@@ -280,5 +235,5 @@ def run_baselines(
             mine = tuple(
                 r for j, r in zip(jobs, rows, strict=True) if j.task == t and j.baseline == b
             )
-            out.append((task.name, b, TrialsSummary(task.name, scene_label(t), None, mine)))
+            out.append((task.name, b, TrialsSummary(task.name, task.scene, None, mine)))
     return BaselinesResult(rand.source, seed, tuple(out))

@@ -28,7 +28,8 @@ consecutive such periods the episode ends, truncated, with reason ``planner_lost
 
 :func:`open_planner` turns the ``--planner`` option into a planner; without one
 it starts an embedded planner server on a loopback Zenoh session (random free
-port, multicast scouting off) and queries it through ``PlannerClient``.
+port, multicast scouting off) and queries it through ``PlannerClient`` on that
+same session (Zenoh routes the queries inside the process, no network link).
 :func:`run_episode` runs a whole episode and returns an :class:`EpisodeResult`
 with the per-mode agreement table.
 """
@@ -42,7 +43,7 @@ import time
 import uuid
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -71,6 +72,9 @@ from sgenv.geometry import (
 )
 from sgenv.limits import RobotLimits, safe_stop_command
 from sgenv.sim import SimState
+
+if TYPE_CHECKING:
+    import zenoh
 
 __all__ = [
     "EMBEDDED",
@@ -172,7 +176,8 @@ def open_planner(
     ----------
     spec : str or None
         ``None``: start an embedded planner server on a loopback Zenoh session
-        (random free port, scouting off) and query it with ``PlannerClient``;
+        (random free port, scouting off) and query it with ``PlannerClient`` on
+        the server's own session;
         ``"local"``: in process; otherwise a Zenoh endpoint such as
         ``tcp/127.0.0.1:7447`` (several separated by commas).
     timeout : float
@@ -199,8 +204,12 @@ def open_planner(
             yield local
         return
     if spec is None and zenoh_config_file is None:
-        with _embedded_server() as endpoint:
-            with PlannerClient(endpoint, timeout=timeout, mode="client") as client:
+        with _embedded_server() as (endpoint, session):
+            # On the server's own session: each period's query is routed by Zenoh
+            # inside this process, without the loopback TCP link (~0.25 ms per round
+            # trip on a loaded 2-core machine; benchmarks/bench_env.py). The server
+            # still listens on ``endpoint`` for other clients.
+            with PlannerClient(endpoint, timeout=timeout, session=session) as client:
                 client.wait_for_planner(timeout)
                 yield client
         return
@@ -226,8 +235,8 @@ def open_planner(
 
 
 @contextlib.contextmanager
-def _embedded_server() -> Iterator[str]:
-    """Run a :class:`PlannerServer` on a free loopback port; yields its endpoint."""
+def _embedded_server() -> Iterator[tuple[str, zenoh.Session]]:
+    """Run a :class:`PlannerServer` on a free loopback port; yields its endpoint and session."""
     from planner_service.service.server import PlannerServer, ServiceConfig, ServiceError
 
     last: Exception | None = None
@@ -244,7 +253,7 @@ def _embedded_server() -> Iterator[str]:
             last = exc
             continue
         try:
-            yield endpoint
+            yield endpoint, server.session
         finally:
             server.close()
         return

@@ -110,15 +110,15 @@ def test_command_bad_input_exits_2_with_one_line(args, needle):
 
 
 def test_cube_push_on_the_rough_table_separates_phi_g_from_psi():
-    """cube-push runs at mu_e = 0.4 (TASK_PARAMETERS): there the x-velocity goal is solved
+    """cube-push runs on cube-palm-rough, mu_e = 0.4: there the x-velocity goal is solved
     by the slide llff (larger Φ_g) and the pivot sfff (larger Ψ), so the Φ_g-only
     baseline and the planner pick different modes; at the scene file's mu_e = 0.25 the
     slide has both the larger Φ_g and the larger Ψ, and they agree."""
-    from sgenv.baselines import task_scene
+    from sgenv.tasks import load_task
 
     goal = {"G": [[1, 0, 0, 0, 0, 0]], "b": [-0.02]}
     g = Goal(((1.0, 0, 0, 0, 0, 0),), (-0.02,))
-    rough = task_scene("cube-push")
+    rough = load_scene(load_task("cube-push").scene)
     assert [c.friction for c in rough.environment] == [0.4, 0.4]
     for scene, differ in ((rough, True), (load_scene("cube-palm"), False)):
         solved = [c for c in select(scene, g).candidates if c.status == "solution"]
@@ -131,7 +131,7 @@ def test_cube_push_on_the_rough_table_separates_phi_g_from_psi():
 
 
 # The palm scenes of the two push tasks, written out from their task files' comments
-# (configs/tasks/cube-push*.yaml), not read from TASK_PARAMETERS: (mu_e, palm contact xs in H).
+# (configs/tasks/cube-push*.yaml), not read from the scene files: (mu_e, palm contact xs in H).
 _PUSH_SCENES = {
     "cube-push": (0.4, (0.02175, -0.02175)),
     "cube-push-offset": (0.3, (0.009, -0.021)),
@@ -167,10 +167,9 @@ def test_push_tasks_part_phi_g_and_psi_by_the_oracles(task):
     and sfff the larger Ψ, so the Φ_g-only baseline and the planner choose differently."""
     import oracles as O
 
-    from sgenv.baselines import TASK_PARAMETERS, task_scene
+    from sgenv.tasks import load_task
 
     mu_e, xs = _PUSH_SCENES[task]
-    assert TASK_PARAMETERS[task]["env.0.friction"] == mu_e
     env = [((0.02175, 0.0), (0.0, 1.0), mu_e), ((-0.02175, 0.0), (0.0, 1.0), mu_e)]
     hand = [((x, 0.0), (0.0, -1.0), 1.2) for x in xs]
     ref = O.oracle_system(env, hand, (0.0, 0.0435, 0.0), L=0.15)
@@ -186,7 +185,10 @@ def test_push_tasks_part_phi_g_and_psi_by_the_oracles(task):
             gens[m] = O.intersection_generators(Ge, Gh)
     G = np.array([[1.0, 0, 0, 0, 0, 0]]) @ np.linalg.inv(O.scaling_matrix(ref.L))
     b = np.array([-0.02])
-    scene = task_scene(task)
+    scene = load_scene(load_task(task).scene)
+    assert [c.friction for c in scene.environment] == [mu_e, mu_e]
+    assert [c.position[0] for c in scene.hand_contacts] == list(xs)
+    assert scene.goal is not None and scene.goal.G == ((1.0, 0, 0, 0, 0, 0),)
     goal = Goal(((1.0, 0, 0, 0, 0, 0),), (-0.02,))
     solved = {c.mode: c for c in select(scene, goal).candidates if c.status == "solution"}
     assert set(solved) == {"llff", "sfff"}

@@ -10,6 +10,8 @@ groups after a pose change must equal, bit for bit, a plan made with empty cache
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -209,11 +211,40 @@ print(json.dumps(out, default=repr))
 """
 
 
-def test_interpreted_kernels_answer_as_the_compiled_ones_bit_for_bit():
+# Interpreted and compiled kernels sum some small matrix products in another order
+# (numba's loops against numpy's BLAS), so a float of an answer may differ in its last
+# bit: at most this many units in the last place of max(|x|, |y|, 1) (the hybrid
+# servoing's R_a and velocity rows; a margin differs by a few ulps at most).
+TIER_ULPS = 4
+
+
+def _same_answers(x: object, y: object, path: str = "") -> None:
+    """Assert ``x`` and ``y`` (decoded JSON answers) agree: every mode, status and count
+    exactly, floats within :data:`TIER_ULPS`."""
+    if isinstance(x, float) and isinstance(y, float):
+        assert abs(x - y) <= TIER_ULPS * math.ulp(max(abs(x), abs(y), 1.0)), (path, x, y)
+        return
+    assert type(x) is type(y), (path, x, y)
+    if isinstance(x, dict):
+        assert isinstance(y, dict) and x.keys() == y.keys(), path
+        for k in x:
+            _same_answers(x[k], y[k], f"{path}.{k}")
+        return
+    if isinstance(x, list):
+        assert isinstance(y, list) and len(x) == len(y), path
+        for i, (p, q) in enumerate(zip(x, y, strict=True)):
+            _same_answers(p, q, f"{path}[{i}]")
+        return
+    assert x == y, (path, x, y)
+
+
+def test_interpreted_kernels_answer_as_the_compiled_ones():
     # A process runs its kernels interpreted until it compiles them
-    # (planner_service/core/_jit.py): both tiers must give the same answers.
+    # (planner_service/core/_jit.py): both tiers must give the same modes, statuses and
+    # margins, floats to the last bit or within TIER_ULPS.
     import contextlib
     import io
+    import json
     import os
     import subprocess
     import sys
@@ -230,7 +261,9 @@ def test_interpreted_kernels_answer_as_the_compiled_ones_bit_for_bit():
     compiled = io.StringIO()
     with contextlib.redirect_stdout(compiled):
         exec(_ANSWERS, {})
-    assert compiled.getvalue() == interpreted
+    a, b = json.loads(interpreted), json.loads(compiled.getvalue())
+    assert set(a) == set(example_names())  # every bundled scene answered
+    _same_answers(a, b)
     assert '"best"' in interpreted  # the answers are there (not an empty run)
 
 

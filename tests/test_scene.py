@@ -34,7 +34,14 @@ from planner_service.core.scene import (
 )
 
 SCENE_DIR = Path(__file__).resolve().parents[1] / "configs" / "scenes"
-EXPECTED_EXAMPLES = ["cube-palm", "finger-pivot", "finger-slide", "step-crawl"]
+EXPECTED_EXAMPLES = [
+    "cube-palm",
+    "cube-palm-narrow",
+    "cube-palm-rough",
+    "finger-pivot",
+    "finger-slide",
+    "step-crawl",
+]
 
 
 def cube_dict() -> dict:

@@ -2,8 +2,8 @@
 # part: cube-push's goal (the palm pushes the cube 1 cm left, "object x-velocity
 # -0.02 m/s" of the top face's centre, H's origin, along -x of H) with a narrower palm
 # that grips off-centre: 3 cm wide, 6 mm left of the top face's centre (contacts at
-# x = -0.021 and +0.009 m in H), on a table of mu_e = 0.3. `sgenv baselines` runs it at
-# these values (sgenv/baselines.py TASK_PARAMETERS). With this palm the slide llff keeps
+# x = -0.021 and +0.009 m in H), on a table of mu_e = 0.3: the scene cube-palm-narrow.
+# With this palm the slide llff keeps
 # the larger Phi_g but sfff, the pivot about the left corner, has the larger Psi for
 # mu_e 0.26 .. 0.36 (scan in steps of 0.01; the full palm of cube-push: 0.35 .. 0.49);
 # 0.3 is that band's middle (docs/robustness.md §3).
@@ -13,7 +13,7 @@
 # would not tell a plan kept from a plan lost; losing the planned mode is the
 # instability Psi is the margin against.
 name: cube-push-offset
-scene: cube-palm
+scene: cube-palm-narrow
 description: "issue 11: a narrow off-centre palm pushes the cube left (the top face's centre at 0.02 m/s) as planned; done after 1 cm"
 stages:
   - name: push

@@ -10,21 +10,24 @@ Kernels pass named structures to each other as ``typing.NamedTuple`` s of arrays
 structs. Two costs to know: numba's dispatcher types NamedTuple *arguments from
 Python* in Python (about 1 µs per structure, arrays are typed in C), so the few
 kernels called per mode from Python take arrays; and a NamedTuple passed to a
-compiled call pays a reference-count update per array, so small helpers that take
-one in the innermost paths are marked ``inline=True`` (numba inlines them into
-their callers).
+compiled call pays an atomic reference-count update per array. Inlining
+(``inline=True``) removes the call but not those updates: a profile of a cold
+cube-palm selection put ``NRT_incref``/``NRT_decref`` at about 40–60 % of the time
+inside the kernels. What helps is writing an innermost loop out over scalars or
+tuples (``cones._add_crosses``: the 81-pair meet test went from 117 to 28 µs).
 
 When kernels are compiled: loading the compiled kernels costs a process about
 0.5–1 s (numba's start-up, which imports scipy.linalg, then each cached kernel), while
 interpreted they plan a bundled scene in a few tens of milliseconds. So a process runs
 its kernels interpreted until it has spent :data:`COMPILE_AFTER_SECONDS` in them, then
 compiles all of them at once (:func:`compile_kernels`); a one-shot command never pays
-numba, a long-running one pays it once. Both tiers give the same answers bit for bit on
-the bundled scenes (tests/test_batch.py compares every bundled answer); on perturbed
-scenes about 6 % of answers differ in the last bit (one ulp) of the hybrid servoing's
-``R_a`` and velocity rows, from the matrix products' summation order, and in 2 of 659
-checked answers a margin differs by a few ulps: the modes and their statuses are the
-same. To keep the tiers this close, kernels loop in a fixed order,
+numba, a long-running one pays it once. Both tiers give the same modes and statuses;
+their floats are mostly the same bits, but some answers differ in the last bit (one
+ulp) of the hybrid servoing's ``R_a`` and velocity rows, from the matrix products'
+summation order (one of the six bundled scenes, cube-palm-narrow; about 6 % of
+perturbed scenes), and in 2 of 659 checked answers a margin differs by a few ulps
+(tests/test_batch.py compares every bundled answer, floats within 4 ulps). To keep
+the tiers this close, kernels loop in a fixed order,
 call the C library's ``math`` functions (``math.asin``, not ``np.arcsin``: numpy's own
 vectorized versions differ from the C library in the last bit) and, for ``eigh`` and
 ``lstsq``, the same LAPACK routines (numpy's OpenBLAS interpreted, scipy's compiled;

@@ -38,6 +38,7 @@ from planner_service.core._jit import kernel
 TOL = 1e-9
 
 _EMPTY = np.zeros((0, 3))
+_ORIGIN = (0.0, 0.0, 0.0)  # the unused ``u`` of :func:`_add_crosses` over pairs of rows
 
 
 # ------------------------------------------------------------- named array structures
@@ -159,7 +160,7 @@ def _unit_rows(x: np.ndarray, tol: float) -> np.ndarray:
     out = np.empty((x.shape[0], 3))
     k = 0
     for i in range(x.shape[0]):
-        n = _norm3(x[i])
+        n = _norm3((x[i, 0], x[i, 1], x[i, 2]))
         if n > tol:
             for c in range(3):
                 out[k, c] = x[i, c] / n
@@ -175,7 +176,7 @@ def _gram_schmidt(work: np.ndarray, m: int, basis: np.ndarray, tol: float) -> in
     for _ in range(3):
         best, best_n = -1, tol
         for i in range(m):
-            n = _norm3(work[i])
+            n = _norm3((work[i, 0], work[i, 1], work[i, 2]))
             if n > best_n:
                 best, best_n = i, n
         if best < 0:
@@ -183,7 +184,7 @@ def _gram_schmidt(work: np.ndarray, m: int, basis: np.ndarray, tol: float) -> in
         for c in range(3):
             basis[k, c] = work[best, c] / best_n
         for i in range(m):
-            d = _dot3(work[i], basis[k])
+            d = work[i, 0] * basis[k, 0] + work[i, 1] * basis[k, 1] + work[i, 2] * basis[k, 2]
             for c in range(3):
                 work[i, c] -= d * basis[k, c]
         k += 1
@@ -248,16 +249,72 @@ def _add_if_inside(buf: np.ndarray, k: int, x, cone: Halfspaces, tol: float) -> 
     return k + 1
 
 
-@kernel(inline=True)
-def _add_pm_cross(buf: np.ndarray, k: int, u, v, cone: Halfspaces, tol: float) -> int:
-    """Try both directions ``±(u × v)/|u × v|`` with :func:`_add_if_inside`."""
-    c = _cross3(u, v)
-    cn = _norm3(c)
-    if cn <= tol:
-        return k
-    x = (c[0] / cn, c[1] / cn, c[2] / cn)
-    k = _add_if_inside(buf, k, x, cone, tol)
-    return _add_if_inside(buf, k, (-x[0], -x[1], -x[2]), cone, tol)
+@kernel
+def _add_crosses(
+    buf: np.ndarray,
+    k: int,
+    u: tuple[float, float, float],
+    with_u: bool,
+    rows: np.ndarray,
+    m: int,
+    ge: np.ndarray,
+    eq: np.ndarray,
+    tol: float,
+    first: bool,
+) -> int:
+    """Both directions ``±(a × b)/|a × b|`` of many pairs ``(a, b)``, each appended
+    like :func:`_add_if_inside` (in the cone ``{ge x >= 0, eq x = 0}`` within ``tol``,
+    no equal direction already in ``buf[:k]``); returns the new count.
+
+    The pairs, in order: ``(u, rows[j])`` for each ``j < m`` when ``with_u``, else
+    ``(rows[i], rows[j])`` for each ``i < j < m``. With ``first``, return
+    ``k + 1`` at the first direction inside the cone (nothing written), or ``k``.
+
+    The tests are written out here rather than calling :func:`_add_if_inside` per
+    direction: an inlined helper taking arrays (or a NamedTuple of them) in the
+    innermost loop costs atomic reference-count updates per array per call, which
+    made these loops several times slower. The arithmetic is the same, term by term.
+    """
+    pairs = not with_u
+    for i in range(m if pairs else 1):
+        a = (rows[i, 0], rows[i, 1], rows[i, 2]) if pairs else u
+        for j in range(i + 1 if pairs else 0, m):
+            c = _cross3(a, (rows[j, 0], rows[j, 1], rows[j, 2]))
+            cn = _norm3(c)
+            if cn <= tol:
+                continue
+            x = (c[0] / cn, c[1] / cn, c[2] / cn)
+            for side in range(2):
+                if side == 1:
+                    x = (-x[0], -x[1], -x[2])
+                inside = True
+                for r in range(ge.shape[0]):
+                    if ge[r, 0] * x[0] + ge[r, 1] * x[1] + ge[r, 2] * x[2] < -tol:
+                        inside = False
+                        break
+                if inside:
+                    for r in range(eq.shape[0]):
+                        if abs(eq[r, 0] * x[0] + eq[r, 1] * x[1] + eq[r, 2] * x[2]) > tol:
+                            inside = False
+                            break
+                if not inside:
+                    continue
+                if first:
+                    return k + 1
+                for q in range(k):
+                    if (
+                        abs(buf[q, 0] - x[0]) <= tol
+                        and abs(buf[q, 1] - x[1]) <= tol
+                        and abs(buf[q, 2] - x[2]) <= tol
+                    ):
+                        inside = False
+                        break
+                if inside:
+                    buf[k, 0] = x[0]
+                    buf[k, 1] = x[1]
+                    buf[k, 2] = x[2]
+                    k += 1
+    return k
 
 
 @kernel
@@ -281,12 +338,9 @@ def _facets(g: np.ndarray, span: np.ndarray, tol: float) -> np.ndarray:
             k = _add_if_inside(buf, k, (-u[0], -u[1], -u[2]), dual, tol)
     elif d == 2:
         nu = _cross3(span[0], span[1])
-        for i in range(n):
-            k = _add_pm_cross(buf, k, nu, g[i], dual, tol)
+        k = _add_crosses(buf, k, nu, True, g, n, g, dual.equalities, tol, False)
     elif d == 3:
-        for i in range(n):
-            for j in range(i + 1, n):
-                k = _add_pm_cross(buf, k, g[i], g[j], dual, tol)
+        k = _add_crosses(buf, k, _ORIGIN, False, g, n, g, dual.equalities, tol, False)
     return buf[:k]
 
 
@@ -308,10 +362,9 @@ def _rays(cone: Halfspaces, tol: float) -> tuple[np.ndarray, np.ndarray]:
     m = _copy_rows(planes, n_rows, lin, 1.0)
     pointed = Halfspaces(cone.inequalities, planes[ni:m])
     buf = np.empty((2 * m * m + 2, 3))
-    k = 0
-    for i in range(m):
-        for j in range(i + 1, m):
-            k = _add_pm_cross(buf, k, planes[i], planes[j], pointed, tol)
+    k = _add_crosses(
+        buf, 0, _ORIGIN, False, planes, m, pointed.inequalities, pointed.equalities, tol, False
+    )
     return buf[:k], lin
 
 
@@ -371,12 +424,12 @@ def _subset(gens: np.ndarray, cone: Halfspaces, tol: float) -> bool:
     """Whether every unit row of ``gens`` lies in ``cone`` (within ``tol``)."""
     ge, eq = cone.inequalities, cone.equalities
     for i in range(gens.shape[0]):
-        g = gens[i]
+        g = (gens[i, 0], gens[i, 1], gens[i, 2])  # rows as tuples: no views in the loops
         for r in range(ge.shape[0]):
-            if _dot3(ge[r], g) < -tol:
+            if ge[r, 0] * g[0] + ge[r, 1] * g[1] + ge[r, 2] * g[2] < -tol:
                 return False
         for r in range(eq.shape[0]):
-            if abs(_dot3(eq[r], g)) > tol:
+            if abs(eq[r, 0] * g[0] + eq[r, 1] * g[1] + eq[r, 2] * g[2]) > tol:
                 return False
     return True
 
@@ -388,11 +441,12 @@ def _relint_point(cone: Halfspaces, x: np.ndarray, tol: float) -> bool:
     if n <= tol:
         return cone.inequalities.shape[0] == 0
     u = (x[0] / n, x[1] / n, x[2] / n)
-    for r in range(cone.equalities.shape[0]):
-        if abs(_dot3(cone.equalities[r], u)) > tol:
+    ge, eq = cone.inequalities, cone.equalities
+    for r in range(eq.shape[0]):
+        if abs(eq[r, 0] * u[0] + eq[r, 1] * u[1] + eq[r, 2] * u[2]) > tol:
             return False
-    for r in range(cone.inequalities.shape[0]):
-        if _dot3(cone.inequalities[r], u) <= tol:
+    for r in range(ge.shape[0]):
+        if ge[r, 0] * u[0] + ge[r, 1] * u[1] + ge[r, 2] * u[2] <= tol:
             return False
     return True
 
@@ -436,18 +490,14 @@ def _meets_rows(s: MeetScratch, m: int, n_inequalities: int, tol: float) -> bool
     As :func:`_rays`, stopping at the first witness: a non-trivial null space of
     all rows (a line in the cone), or a valid cross product of two rows.
     """
-    rows = s.rows
+    rows, work = s.rows, s.work
     for i in range(m):
         for c in range(3):
-            s.work[i, c] = rows[i, c]
-    if _gram_schmidt(s.work, m, s.basis, tol) < 3:
+            work[i, c] = rows[i, c]
+    if _gram_schmidt(work, m, s.basis, tol) < 3:
         return True
-    cone = Halfspaces(rows[:n_inequalities], rows[n_inequalities:m])
-    for i in range(m):
-        for j in range(i + 1, m):
-            if _add_pm_cross(s.found, 0, rows[i], rows[j], cone, tol) > 0:
-                return True
-    return False
+    ge, eq = rows[:n_inequalities], rows[n_inequalities:m]
+    return _add_crosses(s.found, 0, _ORIGIN, False, rows, m, ge, eq, tol, True) > 0
 
 
 @kernel
@@ -501,24 +551,29 @@ def _pairs_meet(
 
 
 @kernel
-def _push(buf: np.ndarray, count: int, rows: np.ndarray) -> np.ndarray:
-    """Copy ``rows`` to ``buf[count:]``, growing ``buf`` if needed; returns the buffer."""
+def _push(bufs, j: int, counts: np.ndarray, offsets: np.ndarray, i: int, rows: np.ndarray) -> None:
+    """Append ``rows`` to field ``j`` of the packed buffers (growing it if needed) as cone ``i``."""
+    count = counts[j]
     need = count + rows.shape[0]
+    buf = bufs[j]
     if need > buf.shape[0]:
         grown = np.empty((max(need, 2 * buf.shape[0]), 3))
-        grown[:count] = buf[:count]
+        _copy_rows(grown, 0, buf[:count], 1.0)
+        bufs[j] = grown
         buf = grown
-    buf[count:need] = rows
-    return buf
+    _copy_rows(buf, count, rows, 1.0)
+    counts[j] = need
+    offsets[j, i + 1] = need
 
 
 @kernel
 def _pack(cone: ConeArrays, bufs, counts: np.ndarray, offsets: np.ndarray, i: int) -> None:
     """Append the arrays of cone ``i`` to the packed buffers of :func:`_new_buffers`."""
-    for j in range(len(cone)):
-        bufs[j] = _push(bufs[j], counts[j], cone[j])
-        counts[j] += cone[j].shape[0]
-        offsets[j, i + 1] = counts[j]
+    _push(bufs, 0, counts, offsets, i, cone.rays)
+    _push(bufs, 1, counts, offsets, i, cone.lineality)
+    _push(bufs, 2, counts, offsets, i, cone.facets)
+    _push(bufs, 3, counts, offsets, i, cone.span)
+    _push(bufs, 4, counts, offsets, i, cone.complement)
 
 
 @kernel

@@ -56,9 +56,10 @@ def _facet_ray(q: np.ndarray, rays: np.ndarray, planar_fan: bool) -> np.ndarray:
 
 
 @kernel
-def _facet_delta(q: np.ndarray, r: np.ndarray, planar_fan: bool, e: np.ndarray) -> float:
+def _facet_delta(q, r, planar_fan: bool, e) -> float:
     """``Δ(F, E)``: ``arcsin(q · E)`` for a facet plane with inward unit normal ``q``; for a
-    fan's boundary ray ``r`` the in-plane angle ``atan2(q · E, r · E)``."""
+    fan's boundary ray ``r`` the in-plane angle ``atan2(q · E, r · E)`` (3-vectors: array
+    rows or 3-tuples)."""
     qe = _dot3(q, e)
     if planar_fan:
         return math.atan2(qe, _dot3(r, e))
@@ -69,9 +70,13 @@ def _facet_delta(q: np.ndarray, r: np.ndarray, planar_fan: bool, e: np.ndarray) 
 def _facet_depth(q: np.ndarray, rays: np.ndarray, planar_fan: bool, edges: np.ndarray) -> float:
     """``max_i Δ(F, E_i)`` for the facet with inward normal ``q`` of a cone with ``rays``."""
     r = _facet_ray(q, rays, planar_fan)
+    # 3-tuples, not array rows: a compiled call per edge taking arrays would pay
+    # reference-count updates for each (the same products either way).
+    qt, rt = (q[0], q[1], q[2]), (r[0], r[1], r[2])
     worst = -np.inf
     for i in range(edges.shape[0]):
-        worst = max(worst, _facet_delta(q, r, planar_fan, edges[i]))
+        e = (edges[i, 0], edges[i, 1], edges[i, 2])
+        worst = max(worst, _facet_delta(qt, rt, planar_fan, e))
     return worst
 
 

@@ -238,7 +238,9 @@ def _group_mode_codes(
                     thetas[2 * i + 1] = 0.5 * (crit[i] + nxt)
             cands = np.empty((thetas.shape[0], 3))
             for i in range(thetas.shape[0]):
-                cands[i] = np.cos(thetas[i]) * null[0] + np.sin(thetas[i]) * null[1]
+                ct, st = np.cos(thetas[i]), np.sin(thetas[i])
+                for c in range(3):
+                    cands[i, c] = ct * null[0, c] + st * null[1, c]
         else:  # rank 3: only v = 0, the all-fixed mode already recorded
             continue
         for c in range(cands.shape[0]):

@@ -67,6 +67,7 @@ ZENOH_MAX_MESSAGE_KEY = "transport/link/rx/max_message_size"
 ZENOH_MAX_REPLY_BYTES = 64 << 20
 ZID_PATTERN = re.compile(r"[0-9a-f]{1,32}")  # a Zenoh id: up to 16 bytes, printed as hex
 LOGGER = logging.getLogger("planner_service.service.client")
+IN_PROCESS = "in-process"  # how a client on a caller's session (session=) names its planner
 
 
 class PlannerServiceError(RuntimeError):
@@ -173,6 +174,14 @@ class PlannerClient:
         :meth:`pin_responder`). Queries then go to every matching queryable
         without consolidation, and a reply from any other session is dropped,
         counted in :attr:`rejected_replies` and logged as a warning.
+    session : zenoh.Session, optional
+        An open Zenoh session to query through instead of opening one, e.g. the
+        session of a :class:`~planner_service.service.server.PlannerServer` in this
+        process (``server.session``): Zenoh then routes the queries inside the
+        process, without a network link (``sgenv run``'s embedded planner). The
+        client never closes it. ``endpoint`` then only names the planner in
+        :attr:`endpoints` and messages (default ``"in-process"``); ``mode``,
+        ``multicast_scouting`` and ``zenoh_config_file`` must not be given.
 
     Raises
     ------
@@ -194,6 +203,7 @@ class PlannerClient:
         multicast_scouting: bool | None = None,
         zenoh_config_file: str | None = None,
         expected_responder: str | Sequence[str] | None = None,
+        session: zenoh.Session | None = None,
     ) -> None:
         given = (
             None
@@ -204,6 +214,18 @@ class PlannerClient:
         )
         if given is not None and not given:
             raise ValueError("endpoint: at least one Zenoh endpoint is needed")
+        if session is not None:
+            self._init_on_session(
+                session,
+                given,
+                key,
+                timeout,
+                expected_responder,
+                mode,
+                multicast_scouting,
+                zenoh_config_file,
+            )
+            return
         if mode is not None and mode not in CLIENT_MODES:
             raise ValueError(f"mode: {mode!r} is not one of {', '.join(CLIENT_MODES)}")
         settings = session_settings(  # ZenohConfigError (a ValueError): "<file>: ..."
@@ -234,12 +256,49 @@ class PlannerClient:
             raise PlannerUnavailableError(
                 f"no planner reachable {self._where}: {str(exc).split(' at ')[0]}"
             ) from None
+        self._owns_session = True
+        self._init_state()
+
+    def _init_state(self) -> None:
         self.rejected_replies = 0  # replies dropped: not from an expected responder
         self._ids = itertools.count(1)
         self._prefix = uuid.uuid4().hex[:12]
         self._lock = threading.Lock()
         self._queriers: dict[str, zenoh.Querier] = {}
         self._closed = False
+
+    def _init_on_session(
+        self,
+        session: zenoh.Session,
+        given: tuple[str, ...] | None,
+        key: str,
+        timeout: float,
+        expected_responder: str | Sequence[str] | None,
+        mode: str | None,
+        multicast_scouting: bool | None,
+        zenoh_config_file: str | None,
+    ) -> None:
+        """``__init__`` with a caller's open session (see ``session``)."""
+        for name, value in (
+            ("mode", mode),
+            ("multicast_scouting", multicast_scouting),
+            ("zenoh_config_file", zenoh_config_file),
+        ):
+            if value is not None:
+                raise ValueError(f"{name}: not with session= (the session is already open)")
+        if not isinstance(session, zenoh.Session) or session.is_closed():
+            raise ValueError("session: expected an open zenoh.Session")
+        if not (timeout > 0 and math.isfinite(timeout)):
+            raise ValueError(f"timeout: must be a positive number of seconds, got {timeout}")
+        check_key(key)
+        self.expected_responders = _zids(expected_responder)
+        self.endpoints = given if given is not None else (IN_PROCESS,)
+        self.key = key
+        self.timeout = float(timeout)
+        self._where = f"at {', '.join(self.endpoints)} key {key}"
+        self._session = session
+        self._owns_session = False
+        self._init_state()
 
     # ----------------------------------------------------------- public API
     def plan(
@@ -499,11 +558,19 @@ class PlannerClient:
 
     # ------------------------------------------------------------- lifecycle
     def close(self) -> None:
-        """Close the Zenoh session (idempotent)."""
+        """Close the Zenoh session, unless it is the caller's (``session=``; idempotent)."""
         with self._lock:
             if not self._closed:
                 self._closed = True
-                self._session.close()
+                if self._owns_session:
+                    self._session.close()
+                    return
+                for querier in self._queriers.values():  # the session is the caller's
+                    try:
+                        querier.undeclare()
+                    except zenoh.ZError:
+                        pass
+                self._queriers.clear()
 
     def __enter__(self) -> Self:
         return self

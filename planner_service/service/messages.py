@@ -756,6 +756,28 @@ def decode(
     return _check_data(data, types, expected is not None)
 
 
+_JSON_ENCODER = msgspec.json.Encoder()
+_JSON_DECODER = msgspec.json.Decoder()
+
+
+def _fast_json(data: dict[str, Any]) -> bytes | None:
+    """``data`` as compact JSON by msgspec (~10x faster than ``json.dumps`` on a plan
+    reply), or None when that output is not exactly ``data``.
+
+    msgspec writes NaN/inf as ``null`` (and a tuple as a list, an int key as a
+    string), so its output is kept only when it decodes back equal to ``data``
+    (``nan != None``); anything else takes the ``json.dumps`` path, which raises
+    on a non-finite number as before. The check costs about half the saving.
+    """
+    try:
+        out = _JSON_ENCODER.encode(data)
+        if _JSON_DECODER.decode(out) == data:
+            return out
+    except Exception:  # noqa: BLE001 - e.g. a lone surrogate, a huge int: the exact path
+        pass
+    return None
+
+
 def encode(msg: Message, *, validate: bool = True) -> bytes:
     """Encode a message as compact UTF-8 JSON.
 
@@ -781,6 +803,9 @@ def encode(msg: Message, *, validate: bool = True) -> bytes:
             raise MessageError(
                 join_field(*path) or "payload", problem, _peek_request_id(data)
             ) from None
+    fast = _fast_json(data)
+    if fast is not None:
+        return fast
     try:
         text = json.dumps(data, separators=(",", ":"), ensure_ascii=False, allow_nan=False)
         return text.encode("utf-8")

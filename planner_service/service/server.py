@@ -14,6 +14,14 @@ id) and a liveliness token ``<key>/servers/<zid>``, so a
 :class:`~planner_service.service.pool.PlannerPool` client can find the live servers of
 a key space and address each request to one of them.
 
+A client in the server's own process can query the server's session
+(``PlannerClient(session=server.session)``, e.g. ``sgenv run``'s embedded planner):
+Zenoh then routes the query inside the process, without a network link. Queries run
+their callback in Zenoh's callback thread either way. (zenoh-python's unstable
+``Callback(..., indirect=False)`` would save one more thread hand-off, about 0.06 ms,
+by running it in the querying thread; an unstable API on the path every command takes
+is not worth that.)
+
 Errors are sent as a Zenoh error reply whose payload is an
 :class:`~planner_service.service.messages.ErrorReply`. The network layer never does any
 of the method itself: it decodes, calls :class:`~planner_service.service.client.LocalPlanner`
@@ -544,6 +552,21 @@ class PlannerServer:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    @property
+    def session(self) -> zenoh.Session:
+        """The server's open Zenoh session (for a
+        :class:`~planner_service.service.client.PlannerClient` in this process:
+        ``PlannerClient(session=server.session)`` queries it without a network link).
+
+        Raises
+        ------
+        ServiceError
+            Before :meth:`start`.
+        """
+        if self._session is None:
+            raise ServiceError("server: not started (no Zenoh session yet)")
+        return self._session
 
     # ------------------------------------------------------------------- health
     def health(self) -> Health:
