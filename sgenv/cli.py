@@ -130,12 +130,14 @@ def _make_env(
 
 def _check_outputs(*flags: tuple[str, str | None]) -> None:
     """Fail (one line, exit 2) before any work when an output flag's file cannot be
-    written (:func:`planner_service.cli.output.check_output_path`); missing folders are made."""
-    from planner_service.cli.output import check_output_path
+    written (:func:`planner_service.cli.output.check_output_path`; a ``--plot`` figure also
+    needs a figure suffix, :func:`~planner_service.cli.output.check_figure_path`); missing
+    folders are made."""
+    from planner_service.cli.output import check_figure_path, check_output_path
 
     for flag, path in flags:
         if path is not None:
-            check_output_path(flag, path)
+            (check_figure_path if flag == "--plot" else check_output_path)(flag, path)
 
 
 # ------------------------------------------------------------------------- run
@@ -512,7 +514,7 @@ def trials(
     serial, --workers and --dask give the same JSON.
     """
     _imports()
-    from planner_service.cli.executors import MAX_DASK_TIMEOUT, MAX_WORKERS, executor, progress
+    from planner_service.cli.executors import check_executor_options, executor, progress
     from sgenv import trials as tr
     from sgenv.env import SharedGraspEnv
     from sgenv.geometry import ContactModel, parse_mode_argument
@@ -528,12 +530,7 @@ def trials(
         _fail(f"--seed: must be >= 0, got {seed}")
     if steps is not None and steps < 1:
         _fail(f"--steps: must be >= 1, got {steps}")
-    if workers is not None and not 1 <= workers <= MAX_WORKERS:
-        _fail(f"--workers: must be in [1, {MAX_WORKERS}], got {workers}")
-    if workers is not None and dask is not None:
-        _fail("--workers, --dask: give one of them, not both")
-    if not (math.isfinite(dask_timeout) and 0 < dask_timeout <= MAX_DASK_TIMEOUT):
-        _fail(f"--dask-timeout: must be in (0, {MAX_DASK_TIMEOUT:g}] s, got {dask_timeout}")
+    check_executor_options(workers, dask, dask_timeout)
     try:
         randomization = load_randomization(randomize)
         sim_config = SimConfig(engine=cast(Engine, engine))
@@ -657,22 +654,10 @@ def robustness(
     import dataclasses
     import json
 
-    from planner_service.cli.executors import MAX_DASK_TIMEOUT, MAX_WORKERS, executor, progress
+    from planner_service.cli.executors import check_executor_options, executor, progress
     from sgenv import robustness as rb
 
-    if workers is not None and not 1 <= workers <= MAX_WORKERS:
-        _fail(f"--workers: must be in [1, {MAX_WORKERS}], got {workers}")
-    if workers is not None and dask is not None:
-        _fail("--workers, --dask: give one of them, not both")
-    if not (math.isfinite(dask_timeout) and 0 < dask_timeout <= MAX_DASK_TIMEOUT):
-        _fail(f"--dask-timeout: must be in (0, {MAX_DASK_TIMEOUT:g}] s, got {dask_timeout}")
-    if plot is not None:
-        from planner_service.figures import figure_format
-
-        try:
-            figure_format(plot)
-        except ValueError as exc:
-            _fail(f"--plot: {exc}")
+    check_executor_options(workers, dask, dask_timeout)
     _check_outputs(("--plot", plot))
     try:
         data = rb.case_document(target)
@@ -780,7 +765,7 @@ def baselines(
     _imports()
     import json
 
-    from planner_service.cli.executors import MAX_DASK_TIMEOUT, MAX_WORKERS, executor, progress
+    from planner_service.cli.executors import check_executor_options, executor, progress
     from sgenv import baselines as bl
     from sgenv.perturbation import load_randomization
     from sgenv.tasks import load_task
@@ -789,12 +774,7 @@ def baselines(
         _fail(f"--trials: must be >= 1, got {n_trials}")
     if seed < 0:
         _fail(f"--seed: must be >= 0, got {seed}")
-    if workers is not None and not 1 <= workers <= MAX_WORKERS:
-        _fail(f"--workers: must be in [1, {MAX_WORKERS}], got {workers}")
-    if workers is not None and dask is not None:
-        _fail("--workers, --dask: give one of them, not both")
-    if not (math.isfinite(dask_timeout) and 0 < dask_timeout <= MAX_DASK_TIMEOUT):
-        _fail(f"--dask-timeout: must be in (0, {MAX_DASK_TIMEOUT:g}] s, got {dask_timeout}")
+    check_executor_options(workers, dask, dask_timeout)
     names = tuple(b.strip() for b in only.split(",")) if only else bl.BASELINES
     for b in names:
         if b not in bl.BASELINES:
@@ -1050,13 +1030,6 @@ def replay(
     from sgenv import replay as rp
 
     _check_outputs(("--plot", plot), ("--csv", csv_file))
-    if plot is not None:
-        from planner_service.figures import figure_format
-
-        try:
-            figure_format(plot)
-        except ValueError as exc:
-            _fail(f"--plot: {exc}".replace("--plot: path: ", "--plot: "))
     try:
         ep = rp.load_episode(log)
     except rp.ReplayError as exc:

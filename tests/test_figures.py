@@ -198,10 +198,6 @@ def test_output_under_a_file_is_one_line_and_writes_nothing(tmp_path: Path):
     assert blocker.read_bytes() == b"not a folder" and list(tmp_path.iterdir()) == [blocker]
 
 
-def test_suffixes_agree_with_the_figure_module():
-    assert set(plot_cli.SUFFIXES) == set(figures.FORMATS)
-
-
 def test_cli_does_not_import_matplotlib():
     code = "import sys, planner_service.cli; print('matplotlib' in sys.modules)"
     out = subprocess.run(

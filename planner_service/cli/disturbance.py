@@ -8,7 +8,7 @@ from pathlib import Path
 
 import typer
 
-from planner_service.cli.output import check_output_path, emit_json, fail, load_or_fail
+from planner_service.cli.output import check_figure_path, emit_json, fail, load_or_fail
 from planner_service.core.disturbance_margin import (
     DEFAULT_POLAR_DIRECTIONS,
     MAX_POLAR_DIRECTIONS,
@@ -16,9 +16,6 @@ from planner_service.core.disturbance_margin import (
     disturbance_margin,
 )
 from planner_service.core.errors import InputError
-
-#: Image formats of ``--plot`` (matplotlib writes them by suffix).
-PLOT_SUFFIXES = (".png", ".svg", ".pdf")
 
 
 def _parse_direction(text: str) -> tuple[float, float, float]:
@@ -107,10 +104,8 @@ def disturbance_command(
     """Largest external wrench on the object, in N, that the plan's mode still balances."""
     if polar is not None and not 1 <= polar <= MAX_POLAR_DIRECTIONS:
         fail(f"--polar: must be an integer in 1..{MAX_POLAR_DIRECTIONS}, got {polar}")
-    if plot is not None and plot.suffix.lower() not in PLOT_SUFFIXES:
-        fail(f"--plot: {str(plot)!r} must end in one of {', '.join(PLOT_SUFFIXES)}")
     if plot is not None:
-        check_output_path("--plot", plot)  # a folder on the way that is a file, ...: exit 2 now
+        check_figure_path("--plot", plot)  # format, and a folder on the way that is a file, ...
     directions = [_parse_direction(t) for t in direction]
     n_polar = polar if polar is not None else (0 if directions else DEFAULT_POLAR_DIRECTIONS)
     if plot is not None and n_polar == 0:

@@ -6,6 +6,7 @@ local process pool), ``--dask ADDRESS`` (a running dask.distributed scheduler th
 from __future__ import annotations
 
 import contextlib
+import math
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import Executor
@@ -63,6 +64,16 @@ def progress(total: int, enabled: bool) -> Iterator[Callable[[int], None] | None
             state["bar"].stop()
 
 
+def check_executor_options(workers: int | None, dask: str | None, dask_timeout: float) -> None:
+    """Fail (one line, exit 2) on a bad ``--workers`` / ``--dask`` / ``--dask-timeout``."""
+    if workers is not None and not 1 <= workers <= MAX_WORKERS:
+        fail(f"--workers: must be in [1, {MAX_WORKERS}], got {workers}")
+    if workers is not None and dask is not None:
+        fail("--workers, --dask: give one of them, not both")
+    if not (math.isfinite(dask_timeout) and 0 < dask_timeout <= MAX_DASK_TIMEOUT):
+        fail(f"--dask-timeout: must be in (0, {MAX_DASK_TIMEOUT:g}] s, got {dask_timeout}")
+
+
 @contextlib.contextmanager
 def executor(
     workers: int | None, dask: str | None, dask_timeout: float
@@ -108,6 +119,7 @@ __all__ = [
     "MAX_DASK_TIMEOUT",
     "MAX_WORKERS",
     "PROGRESS_AFTER",
+    "check_executor_options",
     "executor",
     "progress",
 ]

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import typer
 
-from planner_service.cli.output import check_output_path, emit_json, fail, load_or_fail
+from planner_service.cli.output import check_figure_path, emit_json, fail, load_or_fail
 from planner_service.core.errors import InputError
 from planner_service.core.geometry_optimization import (
     DEFAULT_ITERATIONS,
@@ -16,9 +16,6 @@ from planner_service.core.geometry_optimization import (
     optimize_geometry,
 )
 from planner_service.core.parameters import parse_bound
-
-#: Image formats of ``--plot`` (matplotlib writes them by suffix).
-PLOT_SUFFIXES = (".png", ".svg", ".pdf")
 
 
 def _fmt(x: float) -> str:
@@ -64,10 +61,8 @@ def optimize_command(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON document on stdout."),
 ) -> None:
     """Algorithm 2: gradient ascent of Φ_g over scene parameters (paper §V-B)."""
-    if plot is not None and plot.suffix.lower() not in PLOT_SUFFIXES:
-        fail(f"--plot: {str(plot)!r} must end in one of {', '.join(PLOT_SUFFIXES)}")
     if plot is not None:
-        check_output_path("--plot", plot)  # a folder on the way that is a file, ...: exit 2 now
+        check_figure_path("--plot", plot)  # format, and a folder on the way that is a file, ...
     s = load_or_fail(scene)
     try:
         given: dict[str, tuple[float, float]] = {}

@@ -67,6 +67,19 @@ def check_output_path(flag: str, path: str | os.PathLike[str]) -> Path:
     return target
 
 
+def check_figure_path(flag: str, path: str | os.PathLike[str]) -> Path:
+    """:func:`check_output_path` for a figure file, whose format is its suffix
+    (:data:`planner_service.figures.FORMATS`): another suffix is :func:`fail`
+    (``"<flag>: '<path>' has format '.jpg'; use one of .png, .svg, .pdf"``)."""
+    from planner_service.figures import FORMATS
+
+    suffix = Path(path).suffix.lower()
+    if suffix not in FORMATS:
+        given = f"format {suffix!r}" if suffix else "no suffix"
+        fail(f"{flag}: {str(path)!r} has {given}; use one of {', '.join(FORMATS)}")
+    return check_output_path(flag, path)
+
+
 def run_app(app: typer.Typer) -> NoReturn:
     """Run a typer ``app`` as a command: usage errors as one line, exit code 2.
 

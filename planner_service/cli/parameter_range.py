@@ -13,18 +13,14 @@ import typer
 
 from planner_service.cli.executors import (
     DASK_TIMEOUT,
-    MAX_DASK_TIMEOUT,
-    MAX_WORKERS,
+    check_executor_options,
     executor,
     progress,
 )
-from planner_service.cli.output import check_output_path, emit_json, fail, load_or_fail
+from planner_service.cli.output import check_figure_path, emit_json, fail, load_or_fail
 from planner_service.core.errors import InputError
 from planner_service.core.parameter_range import ParameterRange, parameter_range
 from planner_service.core.parameters import ParameterSpace, parse_bound
-
-#: Image formats of ``--plot`` (matplotlib writes them by suffix).
-PLOT_SUFFIXES = (".png", ".svg", ".pdf")
 
 
 def _fmt(x: float) -> str:
@@ -87,10 +83,8 @@ def range_command(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON document on stdout."),
 ) -> None:
     """Feasible-parameter map: Φ_g of a mode (and the nominal HFVC) over a box of parameters."""
-    if plot is not None and plot.suffix.lower() not in PLOT_SUFFIXES:
-        fail(f"--plot: {str(plot)!r} must end in one of {', '.join(PLOT_SUFFIXES)}")
     if plot is not None:
-        check_output_path("--plot", plot)  # a folder on the way that is a file, ...: exit 2 now
+        check_figure_path("--plot", plot)  # format, and a folder on the way that is a file, ...
     if samples is not None and grid is not None:
         fail("--samples, --grid: give one of them, not both")
     if samples is None and grid is None:
@@ -101,12 +95,7 @@ def range_command(
         fail(f"--grid: must be >= 2, got {grid}")
     if seed < 0:
         fail(f"--seed: must be >= 0, got {seed}")
-    if workers is not None and dask is not None:
-        fail("--workers, --dask: give one of them, not both")
-    if workers is not None and not 1 <= workers <= MAX_WORKERS:
-        fail(f"--workers: must be in 1..{MAX_WORKERS}, got {workers}")
-    if not (math.isfinite(dask_timeout) and 0 < dask_timeout <= MAX_DASK_TIMEOUT):
-        fail(f"--dask-timeout: must be in (0, {MAX_DASK_TIMEOUT:g}] s, got {dask_timeout}")
+    check_executor_options(workers, dask, dask_timeout)
     s = load_or_fail(scene)
     ranges: dict[str, tuple[float, float]] = {}
     try:

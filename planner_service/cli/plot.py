@@ -20,15 +20,11 @@ from pathlib import Path
 
 import typer
 
-from planner_service.cli.output import check_output_path, fail, load_or_fail
+from planner_service.cli.output import check_figure_path, fail, load_or_fail
 from planner_service.core.errors import InputError
 
 #: The figure kinds of ``planner-service plot``.
 KINDS = ("scene", "frames", "cones", "projection")
-
-#: Suffixes of ``-o`` (kept equal to ``planner_service.figures.FORMATS``, which this
-#: module does not import at start-up; tests/test_figures.py checks they agree).
-SUFFIXES = (".png", ".svg", ".pdf")
 
 
 def plot_command(
@@ -45,10 +41,7 @@ def plot_command(
     """Draw a figure of the method: the scene, a mode's cones or the force choice."""
     if kind not in KINDS:
         fail(f"--kind: unknown kind {kind!r}; use one of {', '.join(KINDS)}")
-    if output.suffix.lower() not in SUFFIXES:
-        given = f"format {output.suffix!r}" if output.suffix else "no suffix"
-        fail(f"-o: {str(output)!r} has {given}; use one of {', '.join(SUFFIXES)}")
-    check_output_path("-o", output)  # missing folders are made, like --plot's
+    check_figure_path("-o", output)  # missing folders are made, like --plot's
     if kind == "cones" and mode is None:
         fail("--mode: required for --kind cones (see `planner-service modes SCENE`)")
     s = load_or_fail(scene)
