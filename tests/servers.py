@@ -6,6 +6,8 @@ answer each other's queries; ports are free ports of 127.0.0.1, scouting is off.
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +18,7 @@ from sgenv.loop import free_loopback_endpoint as free_endpoint
 
 TIMEOUT_S = 20.0  # per request; generous for a loaded CI machine
 
-__all__ = ["TIMEOUT_S", "client_for", "free_endpoint", "start_server"]
+__all__ = ["TIMEOUT_S", "client_for", "free_endpoint", "local_dask_client", "start_server"]
 
 
 def start_server(
@@ -44,3 +46,23 @@ def start_server(
 def client_for(server: PlannerServer, timeout: float = TIMEOUT_S) -> PlannerClient:
     """A client of ``server`` (its endpoint and key)."""
     return PlannerClient(server.config.listen[0], key=server.config.key, timeout=timeout)
+
+
+@contextlib.contextmanager
+def local_dask_client(n_workers: int) -> Iterator[Any]:
+    """A ``distributed.Client`` of a real ``LocalCluster`` on 127.0.0.1: ``n_workers``
+    worker processes of one thread, no dashboard, quiet logs; closed afterwards."""
+    import distributed  # the test extra installs it
+
+    with (
+        distributed.LocalCluster(
+            n_workers=n_workers,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            silence_logs=40,
+        ) as cluster,
+        distributed.Client(cluster, set_as_default=False) as client,
+    ):
+        yield client

@@ -13,6 +13,7 @@ from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 
 import numpy as np
 import pytest
+from servers import local_dask_client
 from typer.testing import CliRunner
 
 from planner_service.cli import app
@@ -100,19 +101,7 @@ def test_map_on_processes_equals_serial(serial):
 
 @pytest.mark.slow
 def test_map_on_a_local_dask_cluster_equals_serial(serial):
-    import distributed  # the test extra installs it
-
-    with (
-        distributed.LocalCluster(
-            n_workers=1,
-            threads_per_worker=1,
-            processes=True,
-            host="127.0.0.1",
-            dashboard_address=None,
-            silence_logs=40,
-        ) as cluster,
-        distributed.Client(cluster, set_as_default=False) as client,
-    ):
+    with local_dask_client(1) as client:
         assert step_map(executor=client.get_executor(), chunk_size=6) == serial
 
 

@@ -11,6 +11,7 @@ import socket
 from concurrent.futures import ProcessPoolExecutor
 
 import pytest
+from servers import local_dask_client
 from typer.testing import CliRunner
 
 from sgenv.cli import app
@@ -83,21 +84,9 @@ def test_process_pool_gives_the_serial_json(serial):
 
 @pytest.mark.slow
 def test_local_dask_cluster_gives_the_serial_json(serial):
-    import distributed  # the test extra installs it
-
-    with (
-        distributed.LocalCluster(
-            n_workers=2,
-            threads_per_worker=1,
-            processes=True,
-            host="127.0.0.1",
-            dashboard_address=None,
-            silence_logs=40,
-        ) as cluster,
-        distributed.Client(cluster, set_as_default=False) as client,
-    ):
+    with local_dask_client(2) as client:
         got = run_trials(SPEC, N, executor=client.get_executor(), chunk_size=1).to_dict()
-        cli = runner.invoke(app, _trials_args("--dask", cluster.scheduler_address))
+        cli = runner.invoke(app, _trials_args("--dask", client.scheduler_info()["address"]))
     assert json.dumps(got) == json.dumps(serial)
     assert cli.exit_code == 0, cli.stderr
     assert cli.stdout == runner.invoke(app, _trials_args()).stdout
