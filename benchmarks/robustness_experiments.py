@@ -4,6 +4,7 @@ Writes JSON results under docs/robustness-data/ and figures under docs/figures/:
 
     .venv/bin/python benchmarks/robustness_experiments.py robustness [--workers 2]
     .venv/bin/python benchmarks/robustness_experiments.py gravity [--steps 21] [--workers 2]
+    .venv/bin/python benchmarks/robustness_experiments.py gravity-fine [--steps 61]  # after gravity
     .venv/bin/python benchmarks/robustness_experiments.py map [--grid 9] [--samples 100] [--workers 2]
     .venv/bin/python benchmarks/robustness_experiments.py baselines [--trials 40] [--workers 2]
     .venv/bin/python benchmarks/robustness_experiments.py plot      # re-plot stored results
@@ -151,6 +152,56 @@ def gravity(args: argparse.Namespace) -> None:
             )
     _write(
         "gravity-margin", {"steps": args.steps, "rows": rows, "wall_s": time.perf_counter() - t0}
+    )
+
+
+def gravity_fine(args: argparse.Namespace) -> None:
+    """The cube-palm pivots of the gravity sweep again, finely: --steps sizes (default 61)
+    over the window between one coarse step below the last size that held and one above
+    the first that failed (docs/robustness-data/gravity-margin.json), the same 3 trials.
+    The pivots' coarse brackets (10 % of the margin) straddle the 20 % line."""
+    import dataclasses
+
+    from sgenv.robustness import PerturbRange, load_case, run_robustness
+
+    coarse = {
+        r["label"]: r
+        for r in json.loads((DATA / "gravity-margin.json").read_text())["rows"]
+        if r["case"] == "cube-palm-six-modes"
+    }
+    steps = 61 if args.steps == 21 else args.steps  # 21 is the coarse sweep's default
+    case = load_case("cube-palm-six-modes")
+    rows = []
+    t0 = time.perf_counter()
+    for entry in case.entries:
+        if not entry.label.startswith(("sfff", "fsff")):
+            continue
+        c = coarse[entry.label]
+        lo = c["break_away_n"] - c["step_n"]
+        hi = c["first_failed_n"] + c["step_n"]
+        field = PerturbRange("external_force_y", -hi, -lo)
+        single = dataclasses.replace(case, entries=(entry,), perturbations=(field,), steps=steps)
+        with _pool(args.workers) as pool:
+            r = run_robustness(single, executor=pool).entries[0]
+        sizes = field.sizes(steps)
+        holds = r.holds["external_force_y"]
+        # the last size held before the first failure (sizes grow from lo)
+        first_fail = next((i for i, h in enumerate(holds) if not h), None)
+        rows.append(
+            {
+                "label": entry.label,
+                "margin_n": r.disturbance_margin,
+                "window_n": [float(sizes[0]), float(sizes[-1])],
+                "step_n": float(sizes[1] - sizes[0]),
+                "holds_to_n": None if first_fail in (None, 0) else float(sizes[first_fail - 1]),
+                "fails_at_n": None if first_fail is None else float(sizes[first_fail]),
+                "holds": holds,
+            }
+        )
+        print(f"  {entry.label:28s} margin {r.disturbance_margin:.3f} N: {rows[-1]}")
+    _write(
+        "gravity-margin-fine",
+        {"steps": steps, "trials": case.trials, "rows": rows, "wall_s": time.perf_counter() - t0},
     )
 
 
@@ -321,6 +372,29 @@ def tables(args: argparse.Namespace) -> None:
             print(
                 f"| {r['case']}: {r['label']} | {_f(r['margin_n'], '.2f')} | {_f(lo, '.2f')} | {_f(hi, '.2f')} | {ratio} |"
             )
+    path = DATA / "gravity-margin-fine.json"
+    if path.exists():
+        d = json.loads(path.read_text())
+        print(
+            f"\n**Along gravity, the pivots finely** ({d['steps']} sizes x {d['trials']} trials "
+            "between the coarse bracket's neighbours)\n"
+        )
+        print(
+            "| plan | margin (N, LP) | window (N) | step (N) | holds to (N) | fails at (N) | margin / sim |"
+        )
+        print("|---|---|---|---|---|---|---|")
+        for r in d["rows"]:
+            lo, hi = r["holds_to_n"], r["fails_at_n"]
+            ratio = (
+                "–"
+                if lo is None or hi is None
+                else f"{r['margin_n'] / hi:.3f} .. {r['margin_n'] / lo:.3f}"
+            )
+            w = r["window_n"]
+            print(
+                f"| {r['label']} | {r['margin_n']:.2f} | {w[0]:.2f} .. {w[1]:.2f} | {r['step_n']:.3f} | "
+                f"{_f(lo, '.2f')} | {_f(hi, '.2f')} | {ratio} |"
+            )
     for name in ("control-law-map", "control-law-samples"):
         path = DATA / f"{name}.json"
         if path.exists():
@@ -354,7 +428,8 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument(
-        "what", choices=["robustness", "gravity", "map", "baselines", "plot", "tables"]
+        "what",
+        choices=["robustness", "gravity", "gravity-fine", "map", "baselines", "plot", "tables"],
     )
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--cases", nargs="*")
@@ -373,6 +448,7 @@ def main() -> None:
     {
         "robustness": robustness,
         "gravity": gravity,
+        "gravity-fine": gravity_fine,
         "map": control_law_map,
         "baselines": baselines,
         "plot": plot,
