@@ -82,6 +82,40 @@ def _verdict(t: float, target: float) -> str:
     return f"<= {shown:8s} {'met' if t <= target else 'MISSED'}"
 
 
+def kernel_times(repeats: int) -> None:
+    """Print the compiled kernels of a cold ``select`` one by one (cube-palm; as called
+    from Python, so each figure includes its call's argument and result conversion)."""
+    from planner_service.core import batch
+    from planner_service.core.cones import TOL
+    from planner_service.core.hybrid_servoing import EIGEN_TOL, RANK_TOL, _servo
+    from planner_service.core.modes import _contiguous, _group_data_flat
+    from planner_service.core.wrench_stamping import _stamps, scaled_goal
+
+    scene = load_scene("cube-palm")
+    a = analyze(scene)
+    s = a.system
+    groups = {
+        "env": (s.env_normal, s.env_tangent, s.env_edges),
+        "hand": (s.hand_normal, s.hand_tangent, s.hand_edges),
+    }
+    for name, (n, t, e) in groups.items():
+        rows = (_contiguous(n), _contiguous(t), _contiguous(e, (-1, 2, 3)))
+        dt = median_time(lambda r=rows: _group_data_flat(*r, MAX_CONTACTS_PER_GROUP, TOL), repeats)
+        print(f"{'  kernel _group_data (cube-palm, ' + name + ')':48s} {dt * 1e6:10.1f} µs")
+    env, hand = a.space.env, a.space.hand
+    af = (env.index["f" * s.n_env], hand.index["f" * s.n_hand])
+    packed = (env.wrench_cones.packed, hand.wrench_cones.packed)
+    dt = median_time(lambda: batch.analyze_groups(*packed, *af, TOL), repeats)
+    print(f"{'  kernel _analyze (cube-palm)':48s} {dt * 1e6:10.1f} µs")
+    G, b = scaled_goal(scene.goal.G_array, scene.goal.b_array, s.characteristic_length)
+    asked = np.ones(a.arrays.feasible.shape[0], np.bool_)
+    dt = median_time(lambda: _stamps(a, G, b, asked), repeats)
+    print(f"{'  kernel _stamp_modes (cube-palm)':48s} {dt * 1e6:10.1f} µs")
+    N = np.ascontiguousarray(a.space.constraints("slff")[0])
+    dt = median_time(lambda: _servo(N, G, b, RANK_TOL, EIGEN_TOL), repeats)
+    print(f"{'  kernel _servo (cube-palm, slff)':48s} {dt * 1e6:10.1f} µs")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=200)
@@ -132,6 +166,7 @@ def main() -> None:
     )
     label = f"modes + cones of one group of {MAX_CONTACTS_PER_GROUP} contacts"
     print(f"{label:48s} {t * 1e3:10.3f} ms")
+    kernel_times(args.repeats)
 
     exe = shutil.which("planner-service") or str(
         __import__("pathlib").Path(sys.executable).with_name("planner-service")

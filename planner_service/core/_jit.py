@@ -68,6 +68,7 @@ KERNEL_MODULES = (
     "_jit.py",
     "batch.py",
     "cones.py",
+    "force_choice.py",
     "hybrid_servoing.py",
     "margin_gradient.py",
     "margins.py",

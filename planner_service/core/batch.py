@@ -10,13 +10,19 @@ so Python touches only their result arrays:
   servoing, the crashing check and V-feasibility of the other F-feasible modes; the
   modes that need the choice of force (``n_af >= 1``) are left ``PENDING`` with their
   velocity command and their compatible modes, and
-  :mod:`planner_service.core.wrench_stamping` finishes them (a handful per scene).
+  :mod:`planner_service.core.force_choice` finishes them (a handful per scene).
 
 The per-mode entry points (:func:`~planner_service.core.wrench_stamping.goal_reachable`,
 :func:`~planner_service.core.wrench_stamping.velocity_compatible`,
 :func:`~planner_service.core.hybrid_servoing.is_crashing`, ...) call the same
-kernels (:func:`_goal_reachable`, :func:`_velocity_compatible`, ...), so each formula
+kernels (:func:`~planner_service.core.cones._relint_products`,
+:func:`~planner_service.core.hybrid_servoing._crashing_into`, ...), so each formula
 has one implementation and the batched and per-mode answers agree bit for bit.
+
+Speed: a batched pass builds its cones one after another in one set of scratch
+buffers (:class:`~planner_service.core.cones.ConeWork`) instead of allocating arrays per
+cone, and Python calls it through :func:`analyze_groups` / :func:`stamp_modes`, which
+pass the structures' arrays one by one (numba types a NamedTuple argument in Python).
 """
 
 from __future__ import annotations
@@ -30,26 +36,29 @@ from planner_service.core.cones import (
     ConeArrays,
     Halfspaces,
     PackedCones,
-    _generators,
-    _intersection_data,
+    _cone_work,
+    _fit,
+    _intersection_into,
     _meet_scratch,
     _most_rows,
     _new_buffers,
     _pack,
     _packed_result,
     _pair_meets,
-    _relint_generated,
+    _relint_products,
+    _work_rows,
 )
-from planner_service.core.hybrid_servoing import _crashing, _servo
-from planner_service.core.margins import _phi_g
-from planner_service.core.modes import _natural_constraints, _velocity_generators
+from planner_service.core.hybrid_servoing import _crashing_into, _servo
+from planner_service.core.margins import _phi_g_into
+from planner_service.core.modes import _natural_constraints
 
 #: Status codes of the kernels: the order of
 #: :class:`~planner_service.core.wrench_stamping.Status`, then the two the kernels
 #: leave to Python.
 SOLUTION, F_INFEASIBLE, GOAL_UNREACHABLE, NO_HFVC, CRASHING, F_INDISTINGUISHABLE = range(6)
 PENDING = 6
-"""Velocity half found, no crash, ``n_af >= 1``: the force choice remains (Python)."""
+"""Velocity half found, no crash, ``n_af >= 1``: the force choice remains
+(:func:`planner_service.core.force_choice.choose_forces`)."""
 NOT_ASKED = 7
 """An F-feasible mode the caller did not ask to stamp."""
 
@@ -128,7 +137,8 @@ def _times_transpose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def _goal_reachable(face_generators: np.ndarray, G: np.ndarray, b: np.ndarray, tol: float) -> bool:
     """docs/method.md §6.2 for at most :data:`MAX_KERNEL_GOAL_ROWS` goal rows: ``b`` in the
     relative interior of the cone of ``G Γᵀ`` (Γ: the face's generators, rows)."""
-    return _relint_generated(_times_transpose(face_generators, G), b, tol)
+    w = _cone_work(_work_rows(face_generators.shape[0]))
+    return _relint_products(face_generators, 0, G, b, w, tol)
 
 
 @kernel
@@ -137,9 +147,54 @@ def _velocity_compatible(
 ) -> bool:
     """V-feasibility (docs/method.md §7 step 3): ``ω_av`` in the relative interior of the
     cone of ``R_a^(av)`` applied to the hand part of the face's generators (scaled V)."""
-    return _relint_generated(
-        _times_transpose(np.ascontiguousarray(face_generators[:, 3:]), velocity_rows), omega, tol
-    )
+    w = _cone_work(_work_rows(face_generators.shape[0]))
+    return _relint_products(face_generators, 3, velocity_rows, omega, w, tol)
+
+
+@kernel
+def _packed_velocity_generators(
+    env_faces: PackedCones, hand_faces: PackedCones, feasible: np.ndarray, nh: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Velocity-face generators (rows of 6, scaled ``V``) of every mode with ``feasible``,
+    packed: mode ``m``'s are ``rows[offsets[m]:offsets[m + 1]]``.
+
+    The rows of :func:`~planner_service.core.modes._velocity_generators` on the faces'
+    canonical generators (``+lineality, −lineality, rays``), written in place: ``(e, e)``
+    per environment generator ``e``, ``(0, −h)`` per hand generator ``h``.
+    """
+    n = feasible.shape[0]
+    eo, ho = env_faces.offsets, hand_faces.offsets
+    offsets = np.zeros(n + 1, np.int64)
+    for m in range(n):
+        count = 0
+        if feasible[m]:
+            i, j = m // nh, m % nh
+            count = 2 * (eo[1, i + 1] - eo[1, i]) + eo[0, i + 1] - eo[0, i]
+            count += 2 * (ho[1, j + 1] - ho[1, j]) + ho[0, j + 1] - ho[0, j]
+        offsets[m + 1] = offsets[m] + count
+    rows = np.zeros((offsets[n], 6))
+    for m in range(n):
+        if not feasible[m]:
+            continue
+        r = offsets[m]
+        env, hand = _cone_at(env_faces, m // nh), _cone_at(hand_faces, m % nh)
+        for part in range(3):  # +lineality, −lineality, rays of the environment face
+            src = env.rays if part == 2 else env.lineality
+            sign = -1.0 if part == 1 else 1.0
+            for q in range(src.shape[0]):
+                for c in range(3):
+                    e = sign * src[q, c]
+                    rows[r, c] = e
+                    rows[r, 3 + c] = e
+                r += 1
+        for part in range(3):  # the hand face's, negated
+            src = hand.rays if part == 2 else hand.lineality
+            sign = -1.0 if part == 1 else 1.0
+            for q in range(src.shape[0]):
+                for c in range(3):
+                    rows[r, 3 + c] = -(sign * src[q, c])
+                r += 1
+    return rows, offsets
 
 
 @kernel
@@ -154,9 +209,8 @@ def _analyze(
     """
     ne = env.offsets.shape[1] - 1
     nh = hand.offsets.shape[1] - 1
-    s = _meet_scratch(
-        _most_rows(env.offsets[2], env.offsets[4]) + _most_rows(hand.offsets[2], hand.offsets[4])
-    )
+    most = _most_rows(env.offsets[2], env.offsets[4]) + _most_rows(hand.offsets[2], hand.offsets[4])
+    s = _meet_scratch(most)
     e_ok = np.zeros(ne, np.bool_)
     for i in range(ne):
         e_ok[i] = _pair_meets(_halfspaces_of(env, i), _halfspaces_of(hand, hand_af), s, tol)
@@ -176,16 +230,19 @@ def _analyze(
     bufs, counts, offsets = _new_buffers(pairs)
     feasible = np.zeros(n, np.bool_)
     phi_g = np.zeros(n)
+    w = _cone_work(_work_rows(most))  # every C_m is built in w, packed, then replaced
     for m in range(n):
         k = slot[m]
         if k < 0:
             continue
         i, j = m // nh, m % nh
-        cm = _intersection_data(_halfspaces_of(env, i), _halfspaces_of(hand, j), tol)
+        cm = _intersection_into(_halfspaces_of(env, i), _halfspaces_of(hand, j), w, tol)
         _pack(cm, bufs, counts, offsets, k)
         if cm.span.shape[0] > 0:
             feasible[m] = True
-            phi_g[m] = _phi_g(_cone_at(env, i), _cone_at(hand, j), cm, tol)
+            # w.gens is free once C_m is built: it takes C_m's generators for Φ_g.
+            buf = _fit(w.gens, 2 * cm.lineality.shape[0] + cm.rays.shape[0])
+            phi_g[m] = _phi_g_into(_cone_at(env, i), _cone_at(hand, j), cm, buf, tol)
     return Analysis(slot, _packed_result(bufs, counts, offsets), feasible, phi_g)
 
 
@@ -218,17 +275,11 @@ def _stamp_modes(
     nh = hand_codes.shape[0]
     n = env_codes.shape[0] * nh
     feasible = analysis.feasible
-    # Velocity-face generators of every F-feasible mode, packed (rows of 6).
-    vg_off = np.zeros(n + 1, np.int64)
-    gens = []
+    vg, vg_off = _packed_velocity_generators(env_faces, hand_faces, feasible, nh)
+    most = 0
     for m in range(n):
-        rows = np.zeros((0, 6))
-        if feasible[m]:
-            rows = _velocity_generators(
-                _generators(_cone_at(env_faces, m // nh)), _generators(_cone_at(hand_faces, m % nh))
-            )
-        gens.append(rows)
-        vg_off[m + 1] = vg_off[m] + rows.shape[0]
+        most = max(most, vg_off[m + 1] - vg_off[m])
+    w = _cone_work(_work_rows(most))  # the cones of the tests below, one at a time
     status = np.full(n, F_INFEASIBLE, np.int8)
     n_av = np.zeros(n, np.int64)
     r_all = np.zeros((n, 3, 3))
@@ -245,7 +296,10 @@ def _stamp_modes(
         if not asked[m]:
             status[m] = NOT_ASKED
             continue
-        ok = reach[m] == 1 if reach[m] != REACH_UNKNOWN else _goal_reachable(gens[m], G, b, tol)
+        if reach[m] != REACH_UNKNOWN:
+            ok = reach[m] == 1
+        else:
+            ok = _relint_products(vg[vg_off[m] : vg_off[m + 1]], 0, G, b, w, tol)
         if not ok:
             status[m] = GOAL_UNREACHABLE
             continue
@@ -259,8 +313,8 @@ def _stamp_modes(
             continue
         naf = 3 - nav
         r_av = np.ascontiguousarray(r_a[naf:])
-        if af_feasible and _crashing(
-            _halfspaces_of(pc, af_slot), r_av, omega, zero_velocity_tol, tol
+        if af_feasible and _crashing_into(
+            _halfspaces_of(pc, af_slot), r_av, omega, zero_velocity_tol, w, tol
         ):
             status[m] = CRASHING
             continue
@@ -269,7 +323,11 @@ def _stamp_modes(
         omega_all[m, :nav] = omega
         k = comp_off[m]
         for q in range(n):
-            if q != m and feasible[q] and _velocity_compatible(gens[q], r_av, omega, tol):
+            if (
+                q != m
+                and feasible[q]
+                and _relint_products(vg[vg_off[q] : vg_off[q + 1]], 3, r_av, omega, w, tol)
+            ):
                 comp[k] = q
                 k += 1
         if naf == 0:
@@ -278,3 +336,105 @@ def _stamp_modes(
         status[m] = PENDING
         comp_off[m + 1] = k
     return Stamps(status, n_av, r_all, omega_all, comp[: comp_off[n]].copy(), comp_off)
+
+
+# Entry points from Python. numba's dispatcher types a NamedTuple argument in Python
+# (about 1 µs per structure) but an array argument in C, so these spell the
+# structures' arrays out and rebuild them inside the compiled call.
+def analyze_groups(
+    env: PackedCones, hand: PackedCones, env_af: int, hand_af: int, tol: float
+) -> Analysis:
+    """:func:`_analyze` (F-feasibility, ``C_m`` and Φ_g of every mode) from Python."""
+    return _analyze_flat(*env, *hand, env_af, hand_af, tol)
+
+
+@kernel
+def _analyze_flat(
+    e_rays, e_lineality, e_facets, e_span, e_complement, e_offsets,
+    h_rays, h_lineality, h_facets, h_span, h_complement, h_offsets,
+    env_af: int, hand_af: int, tol: float,
+) -> Analysis:  # fmt: skip
+    """:func:`_analyze` with the two :class:`PackedCones` as their arrays."""
+    env = PackedCones(e_rays, e_lineality, e_facets, e_span, e_complement, e_offsets)
+    hand = PackedCones(h_rays, h_lineality, h_facets, h_span, h_complement, h_offsets)
+    return _analyze(env, hand, env_af, hand_af, tol)
+
+
+def stamp_modes(
+    env_faces: PackedCones,
+    hand_faces: PackedCones,
+    env_codes: np.ndarray,
+    hand_codes: np.ndarray,
+    env_normal: np.ndarray,
+    env_tangent: np.ndarray,
+    hand_normal: np.ndarray,
+    hand_tangent: np.ndarray,
+    analysis: Analysis,
+    all_fixed: int,
+    G: np.ndarray,
+    b: np.ndarray,
+    asked: np.ndarray,
+    reach: np.ndarray,
+    tol: float,
+    rank_tol: float,
+    eigen_tol: float,
+    zero_velocity_tol: float,
+) -> Stamps:
+    """:func:`_stamp_modes` (the same arguments) from Python."""
+    return _stamp_modes_flat(
+        *env_faces,
+        *hand_faces,
+        env_codes,
+        hand_codes,
+        env_normal,
+        env_tangent,
+        hand_normal,
+        hand_tangent,
+        analysis.slot,
+        *analysis.mode_cones,
+        analysis.feasible,
+        analysis.phi_g,
+        all_fixed,
+        G,
+        b,
+        asked,
+        reach,
+        tol,
+        rank_tol,
+        eigen_tol,
+        zero_velocity_tol,
+    )
+
+
+@kernel
+def _stamp_modes_flat(
+    e_rays, e_lineality, e_facets, e_span, e_complement, e_offsets,
+    h_rays, h_lineality, h_facets, h_span, h_complement, h_offsets,
+    env_codes, hand_codes, env_normal, env_tangent, hand_normal, hand_tangent,
+    slot, m_rays, m_lineality, m_facets, m_span, m_complement, m_offsets, feasible, phi_g,
+    all_fixed: int, G, b, asked, reach,
+    tol: float, rank_tol: float, eigen_tol: float, zero_velocity_tol: float,
+) -> Stamps:  # fmt: skip
+    """:func:`_stamp_modes` with its structures (:class:`PackedCones`, :class:`Analysis`)
+    as their arrays."""
+    mode_cones = PackedCones(m_rays, m_lineality, m_facets, m_span, m_complement, m_offsets)
+    return _stamp_modes(
+        PackedCones(e_rays, e_lineality, e_facets, e_span, e_complement, e_offsets),
+        PackedCones(h_rays, h_lineality, h_facets, h_span, h_complement, h_offsets),
+        env_codes,
+        hand_codes,
+        env_normal,
+        env_tangent,
+        hand_normal,
+        hand_tangent,
+        Analysis(slot, mode_cones, feasible, phi_g),
+        all_fixed,
+        G,
+        b,
+        asked,
+        reach,
+        tol,
+        rank_tol,
+        eigen_tol,
+        zero_velocity_tol,
+    )

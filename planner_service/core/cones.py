@@ -96,6 +96,37 @@ class PackedHalfspaces(NamedTuple):
     equality_offsets: np.ndarray
 
 
+class ConeWork(NamedTuple):
+    """Scratch rows for building cones one after another without allocating
+    (:func:`_cone_work`).
+
+    The cone built last (:func:`_generated_cone`, :func:`_halfspace_into`, ...) lives in
+    these buffers, as views, until the next one is built; a batch kernel packs or uses
+    it before building the next. A buffer with too few rows for a cone is replaced by a
+    fresh array for that cone only (:func:`_fit`), so any size is correct and the sizes
+    only decide how often that happens (:func:`_work_rows`).
+    """
+
+    planes: np.ndarray
+    """(R, 3): the constraint rows of a ray search, then the lineality it finds."""
+    work: np.ndarray
+    """(R, 3): the Gram-Schmidt work copy."""
+    cand: np.ndarray
+    """(R, 3): the cross-product directions kept by a ray search (its rays)."""
+    gens: np.ndarray
+    """(R, 3): generators given to the second stage (raw)."""
+    unit: np.ndarray
+    """(R, 3): those generators as unit rows."""
+    facets: np.ndarray
+    """(R, 3): facet normals."""
+    basis: np.ndarray
+    """(3, 3): the Gram-Schmidt basis of a ray search."""
+    span: np.ndarray
+    """(3, 3): the span of the cone."""
+    comp: np.ndarray
+    """(3, 3): the orthogonal complement of the span."""
+
+
 # --------------------------------------------------------------------------- kernels
 @kernel(inline=True)
 def _dot3(a, b) -> float:
@@ -154,18 +185,56 @@ def _stack_pm(lin: np.ndarray, rays: np.ndarray) -> np.ndarray:
     return out
 
 
-@kernel
-def _unit_rows(x: np.ndarray, tol: float) -> np.ndarray:
-    """Rows of ``x`` normalized; rows of norm <= tol dropped."""
-    out = np.empty((x.shape[0], 3))
-    k = 0
+@kernel(inline=True)
+def _unit_rows_into(x: np.ndarray, out: np.ndarray, start: int, tol: float) -> int:
+    """Rows of ``x`` normalized into ``out[start:]`` (rows of norm <= tol dropped);
+    returns the end. ``out`` needs ``start + len(x)`` rows."""
+    k = start
     for i in range(x.shape[0]):
         n = _norm3((x[i, 0], x[i, 1], x[i, 2]))
         if n > tol:
             for c in range(3):
                 out[k, c] = x[i, c] / n
             k += 1
-    return out[:k]
+    return k
+
+
+@kernel
+def _unit_rows(x: np.ndarray, tol: float) -> np.ndarray:
+    """Rows of ``x`` normalized; rows of norm <= tol dropped."""
+    out = np.empty((x.shape[0], 3))
+    return out[: _unit_rows_into(x, out, 0, tol)]
+
+
+@kernel(inline=True)
+def _fit(buf: np.ndarray, rows: int) -> np.ndarray:
+    """``buf`` when it has at least ``rows`` rows, else a new (rows, 3) array."""
+    if buf.shape[0] >= rows:
+        return buf
+    return np.empty((rows, 3))
+
+
+@kernel(inline=True)
+def _work_rows(n: int) -> int:
+    """Rows of a :class:`ConeWork` for cones of ``n`` input rows: what the ray search of
+    ``n`` rows plus a 3-D lineality needs for its cross products (``2 m² + 2``)."""
+    return 2 * (n + 3) * (n + 3) + 2
+
+
+@kernel(inline=True)
+def _cone_work(rows: int) -> ConeWork:
+    """A :class:`ConeWork` of ``rows`` rows per buffer."""
+    return ConeWork(
+        np.empty((rows, 3)),
+        np.empty((rows, 3)),
+        np.empty((rows, 3)),
+        np.empty((rows, 3)),
+        np.empty((rows, 3)),
+        np.empty((rows, 3)),
+        np.empty((3, 3)),
+        np.empty((3, 3)),
+        np.empty((3, 3)),
+    )
 
 
 @kernel(inline=True)
@@ -199,20 +268,38 @@ def _span_basis(x: np.ndarray, tol: float) -> np.ndarray:
     return basis[: _gram_schmidt(work, work.shape[0], basis, tol)]
 
 
+@kernel(inline=True)
+def _span_into(x: np.ndarray, m: int, work: np.ndarray, basis: np.ndarray, tol: float) -> int:
+    """:func:`_span_basis` of the rows ``x[:m]`` into ``basis`` (3, 3), on a copy in
+    ``work`` (a new one when it has fewer than ``m`` rows); returns the rank."""
+    w = _fit(work, m)
+    _copy_rows(w, 0, x[:m], 1.0)
+    return _gram_schmidt(w, m, basis, tol)
+
+
 @kernel
 def _complement(basis: np.ndarray) -> np.ndarray:
     """Orthonormal basis of the orthogonal complement of an orthonormal ``basis``."""
-    k = basis.shape[0]
+    out = np.empty((3, 3))
+    return out[: _complement_into(basis, basis.shape[0], out, 0)]
+
+
+@kernel(inline=True)
+def _complement_into(basis: np.ndarray, k: int, out: np.ndarray, start: int) -> int:
+    """:func:`_complement` of the orthonormal rows ``basis[:k]`` written to
+    ``out[start:]`` (room for ``3 - k`` rows); returns the end."""
     if k == 0:
-        return np.eye(3)
+        _set_row(out, start, (1.0, 0.0, 0.0))
+        _set_row(out, start + 1, (0.0, 1.0, 0.0))
+        _set_row(out, start + 2, (0.0, 0.0, 1.0))
+        return start + 3
     if k == 3:
-        return np.zeros((0, 3))
+        return start
     if k == 2:
-        out = np.empty((1, 3))
         c = _cross3(basis[0], basis[1])
         n = _norm3(c)
-        _set_row(out, 0, (c[0] / n, c[1] / n, c[2] / n))
-        return out
+        _set_row(out, start, (c[0] / n, c[1] / n, c[2] / n))
+        return start + 1
     u = basis[0]
     j = 0  # the axis least aligned with u, first on ties: deterministic
     for i in range(1, 3):
@@ -225,10 +312,9 @@ def _complement(basis: np.ndarray) -> np.ndarray:
     v2 = (1.0 if j == 2 else 0.0) - uj * u[2]
     n = np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
     v = (v0 / n, v1 / n, v2 / n)
-    out = np.empty((2, 3))
-    _set_row(out, 0, v)
-    _set_row(out, 1, _cross3(u, v))
-    return out
+    _set_row(out, start, v)
+    _set_row(out, start + 1, _cross3(u, v))
+    return start + 2
 
 
 @kernel(inline=True)
@@ -318,8 +404,9 @@ def _add_crosses(
 
 
 @kernel
-def _facets(g: np.ndarray, span: np.ndarray, tol: float) -> np.ndarray:
-    """Inward unit facet normals (within ``span``) of the cone of unit rows ``g``.
+def _facets_into(g: np.ndarray, span: np.ndarray, buf: np.ndarray, tol: float) -> int:
+    """Inward unit facet normals (within ``span``) of the cone of unit rows ``g``, written
+    to ``buf`` (at least ``2 n² + 2`` rows for ``n`` rows of ``g``); returns their count.
 
     In the span's dimension d: d = 1, the direction the generators share (none for a
     line); d = 2, in-plane normals ``±ν × g_i`` of the generators (ν the plane's normal);
@@ -328,7 +415,6 @@ def _facets(g: np.ndarray, span: np.ndarray, tol: float) -> np.ndarray:
     """
     d = span.shape[0]
     n = g.shape[0]
-    buf = np.empty((2 * n * n + 2, 3))
     dual = Halfspaces(g, g[:0])  # directions on the non-negative side of all g
     k = 0
     if d == 1:
@@ -341,55 +427,108 @@ def _facets(g: np.ndarray, span: np.ndarray, tol: float) -> np.ndarray:
         k = _add_crosses(buf, k, nu, True, g, n, g, dual.equalities, tol, False)
     elif d == 3:
         k = _add_crosses(buf, k, _ORIGIN, False, g, n, g, dual.equalities, tol, False)
-    return buf[:k]
+    return k
 
 
 @kernel
-def _rays(cone: Halfspaces, tol: float) -> tuple[np.ndarray, np.ndarray]:
-    """Extreme rays and lineality of a cone given by unit-row halfspaces.
+def _rays_into(
+    planes: np.ndarray, ni: int, ne: int, w: ConeWork, tol: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Extreme rays and lineality of the cone ``{planes[:ni] x >= 0, planes[ni:ni + ne] x = 0}``
+    of unit rows; ``planes`` has room for 3 more rows.
 
-    The lineality space is the null space of all rows. The pointed part adds the
-    lineality basis as equalities; each of its extreme rays is where two
-    independent constraint planes meet, i.e. along a cross product of two rows.
+    The lineality space is the null space of all rows; its basis is appended to
+    ``planes`` (and returned as a view of it). The pointed part adds it as equalities;
+    each of its extreme rays is where two independent constraint planes meet, i.e. along
+    a cross product of two rows (kept in ``w.cand``, or a new array if too small).
     """
-    # planes = [inequalities; equalities; lineality] in one buffer, so the pointed
-    # part's equalities [equalities; lineality] are a view of it.
-    ni = cone.inequalities.shape[0]
-    planes = np.empty((ni + cone.equalities.shape[0] + 3, 3))
-    n_rows = _copy_rows(planes, ni, cone.equalities, 1.0)
-    _copy_rows(planes, 0, cone.inequalities, 1.0)
-    lin = _complement(_span_basis(planes[:n_rows], tol))
-    m = _copy_rows(planes, n_rows, lin, 1.0)
-    pointed = Halfspaces(cone.inequalities, planes[ni:m])
-    buf = np.empty((2 * m * m + 2, 3))
-    k = _add_crosses(
-        buf, 0, _ORIGIN, False, planes, m, pointed.inequalities, pointed.equalities, tol, False
-    )
-    return buf[:k], lin
+    n_rows = ni + ne
+    m = _complement_into(w.basis, _span_into(planes, n_rows, w.work, w.basis, tol), planes, n_rows)
+    buf = _fit(w.cand, 2 * m * m + 2)
+    k = _add_crosses(buf, 0, _ORIGIN, False, planes, m, planes[:ni], planes[ni:m], tol, False)
+    return buf[:k], planes[n_rows:m]
 
 
-@kernel(inline=True)
-def _generated(generators: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Facets, span and complement of the cone of ``generators`` (no rays)."""
-    g = _unit_rows(generators, tol)
-    span = _span_basis(g, tol)
-    return _facets(g, span, tol), span, _complement(span)
+@kernel
+def _generated_into(
+    raw: np.ndarray, n: int, w: ConeWork, tol: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Facets, span and complement of the cone of the rows ``raw[:n]`` (no rays), as
+    views into ``w`` (``raw`` is read first, so it may be ``w.gens``)."""
+    unit = _fit(w.unit, n)
+    ng = _unit_rows_into(raw[:n], unit, 0, tol)
+    g = unit[:ng]
+    span = w.span[: _span_into(g, ng, w.work, w.span, tol)]
+    fb = _fit(w.facets, 2 * ng * ng + 2)
+    facets = fb[: _facets_into(g, span, fb, tol)]
+    comp = w.comp[: _complement_into(span, span.shape[0], w.comp, 0)]
+    return facets, span, comp
+
+
+@kernel
+def _generated_cone(raw: np.ndarray, n: int, w: ConeWork, tol: float) -> ConeArrays:
+    """:class:`ConeArrays` of the cone of the rows ``raw[:n]``, as views into ``w``."""
+    facets, span, comp = _generated_into(raw, n, w, tol)
+    nf, nc = facets.shape[0], comp.shape[0]
+    planes = _fit(w.planes, nf + nc + 3)
+    _copy_rows(planes, _copy_rows(planes, 0, facets, 1.0), comp, 1.0)
+    rays, lin = _rays_into(planes, nf, nc, w, tol)
+    return ConeArrays(rays, lin, facets, span, comp)
+
+
+@kernel
+def _halfspace_cone(planes: np.ndarray, ni: int, ne: int, w: ConeWork, tol: float) -> ConeArrays:
+    """:class:`ConeArrays` of ``{planes[:ni] x >= 0, planes[ni:ni + ne] x = 0}`` (unit rows,
+    room for 3 more), as views into ``w``: its canonical generators, then their cone."""
+    rays, lin = _rays_into(planes, ni, ne, w, tol)
+    gens = _fit(w.gens, 2 * lin.shape[0] + rays.shape[0])
+    n = _copy_rows(gens, _copy_rows(gens, _copy_rows(gens, 0, lin, 1.0), lin, -1.0), rays, 1.0)
+    return _generated_cone(gens, n, w, tol)
+
+
+@kernel
+def _halfspace_into(
+    inequalities: np.ndarray, equalities: np.ndarray, w: ConeWork, tol: float
+) -> ConeArrays:
+    """:class:`ConeArrays` of ``{A x >= 0, E x = 0}`` (rows of any non-zero length), as
+    views into ``w``."""
+    planes = _fit(w.planes, inequalities.shape[0] + equalities.shape[0] + 3)
+    ni = _unit_rows_into(inequalities, planes, 0, tol)
+    return _halfspace_cone(planes, ni, _unit_rows_into(equalities, planes, ni, tol) - ni, w, tol)
+
+
+@kernel
+def _intersection_into(a: Halfspaces, b: Halfspaces, w: ConeWork, tol: float) -> ConeArrays:
+    """:class:`ConeArrays` of ``a ∩ b`` (both sets of rows), as views into ``w``; the rows
+    of ``a`` and ``b`` are read first, so they may be views into ``w`` themselves."""
+    ge_a, ge_b, eq_a, eq_b = a.inequalities, b.inequalities, a.equalities, b.equalities
+    planes = _fit(w.planes, ge_a.shape[0] + ge_b.shape[0] + eq_a.shape[0] + eq_b.shape[0] + 3)
+    ni = _unit_rows_into(ge_b, planes, _unit_rows_into(ge_a, planes, 0, tol), tol)
+    end = _unit_rows_into(eq_b, planes, _unit_rows_into(eq_a, planes, ni, tol), tol)
+    return _halfspace_cone(planes, ni, end - ni, w, tol)
+
+
+@kernel
+def _facets(g: np.ndarray, span: np.ndarray, tol: float) -> np.ndarray:
+    """:func:`_facets_into` on a new buffer."""
+    buf = np.empty((2 * g.shape[0] * g.shape[0] + 2, 3))
+    return buf[: _facets_into(g, span, buf, tol)]
 
 
 @kernel
 def _generated_halfspaces(generators: np.ndarray, tol: float) -> Halfspaces:
     """:class:`Halfspaces` (facets, complement) of the cone of ``generators``: what a
     membership test needs, without the rays of :func:`_cone_data`."""
-    facets, _, comp = _generated(generators, tol)
+    n = generators.shape[0]
+    facets, _, comp = _generated_into(generators, n, _cone_work(_work_rows(n)), tol)
     return Halfspaces(facets, comp)
 
 
 @kernel
 def _cone_data(generators: np.ndarray, tol: float) -> ConeArrays:
     """:class:`ConeArrays` of the cone of ``generators``."""
-    facets, span, comp = _generated(generators, tol)
-    rays, lin = _rays(Halfspaces(facets, comp), tol)
-    return ConeArrays(rays, lin, facets, span, comp)
+    n = generators.shape[0]
+    return _generated_cone(generators, n, _cone_work(_work_rows(n)), tol)
 
 
 @kernel
@@ -398,33 +537,52 @@ def _generators(c: ConeArrays) -> np.ndarray:
     return _stack_pm(c.lineality, c.rays)
 
 
+@kernel(inline=True)
+def _generators_into(c: ConeArrays, out: np.ndarray) -> int:
+    """:func:`_generators` written to ``out`` (enough rows); returns their count."""
+    lin = c.lineality
+    return _copy_rows(out, _copy_rows(out, _copy_rows(out, 0, lin, 1.0), lin, -1.0), c.rays, 1.0)
+
+
 @kernel
 def _halfspace_data(cone: Halfspaces, tol: float) -> ConeArrays:
     """:class:`ConeArrays` of a cone given by halfspaces (rows of any non-zero length)."""
-    rays, lin = _rays(
-        Halfspaces(_unit_rows(cone.inequalities, tol), _unit_rows(cone.equalities, tol)), tol
-    )
-    return _cone_data(_stack_pm(lin, rays), tol)
-
-
-@kernel
-def _joint(a: Halfspaces, b: Halfspaces) -> Halfspaces:
-    """Halfspaces of ``a ∩ b``: both sets of rows."""
-    return Halfspaces(_stack(a.inequalities, b.inequalities), _stack(a.equalities, b.equalities))
+    n = cone.inequalities.shape[0] + cone.equalities.shape[0]
+    return _halfspace_into(cone.inequalities, cone.equalities, _cone_work(_work_rows(n)), tol)
 
 
 @kernel
 def _intersection_data(a: Halfspaces, b: Halfspaces, tol: float) -> ConeArrays:
     """:class:`ConeArrays` of the intersection of two cones given by their halfspaces."""
-    return _halfspace_data(_joint(a, b), tol)
+    n = a.inequalities.shape[0] + b.inequalities.shape[0]
+    n += a.equalities.shape[0] + b.equalities.shape[0]
+    return _intersection_into(a, b, _cone_work(_work_rows(n)), tol)
 
 
 @kernel
 def _subset(gens: np.ndarray, cone: Halfspaces, tol: float) -> bool:
     """Whether every unit row of ``gens`` lies in ``cone`` (within ``tol``)."""
+    return _signed_subset(gens, 1.0, cone, tol)
+
+
+@kernel(inline=True)
+def _cone_subset(c: ConeArrays, cone: Halfspaces, tol: float) -> bool:
+    """:func:`_subset` of the canonical generators of ``c`` (:func:`_generators`) without
+    stacking them: ``+lineality``, ``−lineality``, rays (the same products)."""
+    return (
+        _signed_subset(c.lineality, 1.0, cone, tol)
+        and _signed_subset(c.lineality, -1.0, cone, tol)
+        and _signed_subset(c.rays, 1.0, cone, tol)
+    )
+
+
+@kernel
+def _signed_subset(gens: np.ndarray, sign: float, cone: Halfspaces, tol: float) -> bool:
+    """Whether every row of ``sign * gens`` lies in ``cone`` (within ``tol``)."""
     ge, eq = cone.inequalities, cone.equalities
     for i in range(gens.shape[0]):
-        g = (gens[i, 0], gens[i, 1], gens[i, 2])  # rows as tuples: no views in the loops
+        # rows as tuples: no views in the loops
+        g = (sign * gens[i, 0], sign * gens[i, 1], sign * gens[i, 2])
         for r in range(ge.shape[0]):
             if ge[r, 0] * g[0] + ge[r, 1] * g[1] + ge[r, 2] * g[2] < -tol:
                 return False
@@ -463,6 +621,32 @@ def _relint_generated(g: np.ndarray, x: np.ndarray, tol: float) -> bool:
     return _relint_point(_generated_halfspaces(g3, tol), x3, tol)
 
 
+@kernel
+def _relint_products(
+    a: np.ndarray, c0: int, b: np.ndarray, x: np.ndarray, w: ConeWork, tol: float
+) -> bool:
+    """:func:`_relint_generated` of ``g = a[:, c0:c0 + p] @ b.T`` (``b`` (d, p), d <= 3) and
+    ``x`` (d,), on the buffers ``w``: the products go straight into the zero-padded rows.
+
+    Each product is summed by a plain loop in column order from 0.0 (the same sums on
+    every path: batched, per mode, compiled and interpreted).
+    """
+    n, d = a.shape[0], b.shape[0]
+    g3 = _fit(w.gens, n)
+    for i in range(n):
+        for j in range(3):
+            if j < d:
+                s = 0.0
+                for c in range(b.shape[1]):
+                    s += a[i, c0 + c] * b[j, c]
+                g3[i, j] = s
+            else:
+                g3[i, j] = 0.0
+    facets, _, comp = _generated_into(g3, n, w, tol)
+    x3 = (x[0] if d > 0 else 0.0, x[1] if d > 1 else 0.0, x[2] if d > 2 else 0.0)
+    return _relint_point(Halfspaces(facets, comp), x3, tol)
+
+
 class MeetScratch(NamedTuple):
     """Work buffers of :func:`_meets_rows`, allocated once for many tests."""
 
@@ -487,7 +671,7 @@ def _meets_rows(s: MeetScratch, m: int, n_inequalities: int, tol: float) -> bool
     """Whether the cone ``{x : rows[:n_ineq] @ x >= 0, rows[n_ineq:m] @ x == 0}`` of unit
     rows ``s.rows`` contains a non-zero point.
 
-    As :func:`_rays`, stopping at the first witness: a non-trivial null space of
+    As :func:`_rays_into`, stopping at the first witness: a non-trivial null space of
     all rows (a line in the cone), or a valid cross product of two rows.
     """
     rows, work = s.rows, s.work
@@ -512,7 +696,7 @@ def _meets(cone: Halfspaces, tol: float) -> bool:
 
 @kernel(inline=True)
 def _pair_meets(a: Halfspaces, b: Halfspaces, s: MeetScratch, tol: float) -> bool:
-    """:func:`_meets` of ``a ∩ b`` (the rows of :func:`_joint`) on the buffers ``s``,
+    """:func:`_meets` of ``a ∩ b`` (both sets of rows) on the buffers ``s``,
     which must hold all their rows: no allocation."""
     n = _copy_rows(s.rows, _copy_rows(s.rows, 0, a.inequalities, 1.0), b.inequalities, 1.0)
     m = _copy_rows(s.rows, _copy_rows(s.rows, n, a.equalities, 1.0), b.equalities, 1.0)
@@ -857,17 +1041,187 @@ def _relint_lp(g: np.ndarray, x: np.ndarray) -> bool:
 
 
 # ----------------------------------------------------------- projections to 1-D / 2-D
+# The choice of force (docs/method.md §7 steps 4–5) compares cones projected onto the
+# 1 or 2 force-controlled rows as sets of directions: a few closed arcs of angles. The
+# arc kernels below are the one implementation of that geometry; :class:`AngularSet`
+# calls them, and :mod:`planner_service.core.force_choice` runs them for all modes
+# of a selection in compiled passes.
 _TWO_PI = 2.0 * np.pi
+
+#: :attr:`AngularSet.kind` by its code in the kernels: the kind of the projected cone
+#: (:attr:`Cone.kind` of a cone in R^1 or R^2).
+ANGULAR_KINDS = ("zero", "ray", "line", "fan", "half-plane", "plane")
+ZERO_KIND, RAY_KIND, LINE_KIND, FAN_KIND, HALF_PLANE_KIND, PLANE_KIND = range(6)
+_KIND_CODES = {name: code for code, name in enumerate(ANGULAR_KINDS)}
 
 
 def _angle(v: np.ndarray) -> float:
+    """Angle in ``[0, 2π)`` of the 2-vector ``v[:2]``.
+
+    numpy's ``arctan2`` (the same bits for a scalar as for an array: the batched angles
+    of :func:`projection_angles`), not ``math.atan2``, which on some CPUs differs from
+    it in the last bit.
+    """
     return float(np.mod(np.arctan2(v[1], v[0]), _TWO_PI))
+
+
+def projection_angles(vectors: np.ndarray) -> np.ndarray:
+    """:func:`_angle` of every 2-vector ``vectors[..., :]`` at once (last axis of length 2)."""
+    return np.mod(np.arctan2(vectors[..., 1], vectors[..., 0]), _TWO_PI)
+
+
+@kernel(inline=True)
+def _circular_distance(a: float, b: float) -> float:
+    """Angle between the directions at angles ``a`` and ``b`` (in [0, π])."""
+    d = abs(a - b) % _TWO_PI
+    return min(d, _TWO_PI - d)
 
 
 def circular_distance(a: float, b: float) -> float:
     """Angle between the directions at angles ``a`` and ``b`` (radians, in [0, π])."""
-    d = abs(a - b) % _TWO_PI
-    return min(d, _TWO_PI - d)
+    return float(_circular_distance(float(a), float(b)))
+
+
+@kernel(inline=True)
+def _arcs_contain(arcs: np.ndarray, angle: float, tol: float) -> bool:
+    """Whether the direction at ``angle`` lies on one of the closed arcs (rows ``start,
+    width``), within ``tol``."""
+    for i in range(arcs.shape[0]):
+        d = (angle - arcs[i, 0]) % _TWO_PI
+        if d <= arcs[i, 1] + tol or d >= _TWO_PI - tol:
+            return True
+    return False
+
+
+@kernel
+def _arcs_boundary(arcs: np.ndarray, kind: int) -> np.ndarray:
+    """Arc end angles: each start, then its end when the arc is wider than a point
+    (none for the whole plane)."""
+    out = np.empty(2 * arcs.shape[0])
+    k = 0
+    if kind != PLANE_KIND:
+        for i in range(arcs.shape[0]):
+            out[k] = arcs[i, 0]
+            k += 1
+            if arcs[i, 1] > 0:
+                out[k] = (arcs[i, 0] + arcs[i, 1]) % _TWO_PI
+                k += 1
+    return out[:k]
+
+
+@kernel(inline=True)
+def _arcs_distance(arcs: np.ndarray, ends: np.ndarray, angle: float, tol: float) -> float:
+    """Angle from the direction ``angle`` to the arcs (0 on them; +∞ if there are none):
+    the nearest of their ``ends`` (:func:`_arcs_boundary`)."""
+    if arcs.shape[0] == 0:
+        return np.inf
+    if _arcs_contain(arcs, angle, tol):
+        return 0.0
+    best = np.inf
+    for i in range(ends.shape[0]):
+        d = _circular_distance(angle, ends[i])
+        if d < best:
+            best = d
+    return best
+
+
+@kernel
+def _arcs_middle(arcs: np.ndarray, kind: int, dimension: int, hint: float, has_hint: bool) -> float:
+    """A central direction (:meth:`AngularSet.middle`)."""
+    if kind == RAY_KIND or kind == FAN_KIND or kind == HALF_PLANE_KIND:
+        return (arcs[0, 0] + 0.5 * arcs[0, 1]) % _TWO_PI
+    h = hint if has_hint else 0.0
+    if kind == LINE_KIND:  # the arc start nearest the hint, the smaller angle on ties
+        best = arcs[0, 0]
+        best_d = _circular_distance(best, h)
+        for i in range(1, arcs.shape[0]):
+            a = arcs[i, 0]
+            d = _circular_distance(a, h)
+            if d < best_d or (d == best_d and a < best):
+                best, best_d = a, d
+        return best
+    if dimension == 1:  # the whole line R^1 is handled as "line"; unreachable
+        return 0.0
+    return h
+
+
+@kernel
+def _projected(
+    generators: np.ndarray, rows: np.ndarray, tol: float
+) -> tuple[int, np.ndarray, bool]:
+    """The cone of ``generators`` (rows in R^3) projected by the orthonormal ``rows``
+    (1 or 2 of them): its kind code (:data:`ANGULAR_KINDS`), the 2-vectors whose angles
+    its arcs need (rows: first and second extreme ray, first lineality direction, the
+    projected sum of the generators) and whether that sum is non-zero.
+
+    The angles themselves are numpy's (:func:`projection_angles`), taken outside the
+    kernels, and made into arcs by :func:`_projection_arcs`.
+    """
+    d = rows.shape[0]
+    vectors = np.zeros((4, 2))
+    m = generators.shape[0]
+    if m == 0:
+        return ZERO_KIND, vectors, False
+    g = generators @ rows.T  # BLAS, as numpy's ``@``: the same bits in both tiers
+    padded = np.zeros((m, 3))
+    for i in range(m):
+        for c in range(d):
+            padded[i, c] = g[i, c]
+    c = _cone_data(padded, tol)
+    n_span, n_lin = c.span.shape[0], c.lineality.shape[0]
+    kind = ZERO_KIND
+    if n_span == 1:
+        kind = RAY_KIND if n_lin == 0 else LINE_KIND
+    elif n_span == 2:
+        kind = FAN_KIND + n_lin
+    for r in range(min(2, c.rays.shape[0])):
+        vectors[r, 0], vectors[r, 1] = c.rays[r, 0], c.rays[r, 1]
+    if n_lin > 0:
+        vectors[2, 0], vectors[2, 1] = c.lineality[0, 0], c.lineality[0, 1]
+    # The sum in row order, as numpy's ``g.sum(axis=0)`` for two columns; for one column
+    # numpy sums pairwise, but then the hint is 0 or π whatever the order.
+    total = np.zeros(d)
+    for i in range(m):
+        for j in range(d):
+            total[j] += g[i, j]
+    vectors[3, 0] = total[0]
+    if d == 2:
+        vectors[3, 1] = total[1]
+    return kind, vectors, np.sqrt(np.dot(total, total)) > tol
+
+
+@kernel
+def _projection_arcs(kind: int, angles: np.ndarray) -> np.ndarray:
+    """The arcs (rows ``start, width``) of a projected cone of ``kind`` from the angles of
+    its :func:`_projected` vectors."""
+    if kind == ZERO_KIND:
+        return np.zeros((0, 2))
+    out = np.zeros((2, 2))
+    if kind == RAY_KIND:
+        out[0, 0] = angles[0]
+        return out[:1]
+    if kind == LINE_KIND:  # both directions, in increasing angle
+        a = angles[2]
+        b = (a + np.pi) % _TWO_PI
+        if a <= b:
+            out[0, 0], out[1, 0] = a, b
+        else:
+            out[0, 0], out[1, 0] = b, a
+        return out
+    if kind == FAN_KIND:  # from the ray the other is less than π counter-clockwise of
+        a1, a2 = angles[0], angles[1]
+        if (a2 - a1) % _TWO_PI < np.pi:
+            out[0, 0], out[0, 1] = a1, (a2 - a1) % _TWO_PI
+        else:
+            out[0, 0], out[0, 1] = a2, (a1 - a2) % _TWO_PI
+        return out[:1]
+    if kind == HALF_PLANE_KIND:  # from the line direction the ray is less than π from
+        a = angles[2]
+        out[0, 0] = a if (angles[0] - a) % _TWO_PI < np.pi else (a + np.pi) % _TWO_PI
+        out[0, 1] = np.pi
+        return out[:1]
+    out[0, 1] = _TWO_PI  # the plane
+    return out[:1]
 
 
 @dataclass(frozen=True)
@@ -885,7 +1239,7 @@ class AngularSet:
     arcs : tuple of (start, width)
         ``start`` in [0, 2π), ``width`` in [0, 2π].
     kind : str
-        The cone kind (see :attr:`Cone.kind`).
+        The cone kind (see :attr:`Cone.kind`): one of :data:`ANGULAR_KINDS`.
     dimension : int
         1 or 2, the dimension of the space projected onto.
     hint : float or None
@@ -898,6 +1252,16 @@ class AngularSet:
     dimension: int
     hint: float | None = None
 
+    @cached_property
+    def arc_array(self) -> np.ndarray:
+        """:attr:`arcs` as a (k, 2) array (what the kernels take)."""
+        return np.array(self.arcs, dtype=float).reshape(-1, 2)
+
+    @cached_property
+    def kind_code(self) -> int:
+        """:attr:`kind` as its position in :data:`ANGULAR_KINDS`."""
+        return _KIND_CODES[self.kind]
+
     @property
     def is_empty(self) -> bool:
         """True when the projected cone is ``{0}`` (it contains no direction)."""
@@ -905,43 +1269,42 @@ class AngularSet:
 
     def contains(self, angle: float, tol: float = TOL) -> bool:
         """Whether the direction at ``angle`` is in the set."""
-        for start, width in self.arcs:
-            d = (angle - start) % _TWO_PI
-            if d <= width + tol or d >= _TWO_PI - tol:
-                return True
-        return False
+        return bool(_arcs_contain(self.arc_array, float(angle), tol))
+
+    @cached_property
+    def ends(self) -> np.ndarray:
+        """:meth:`boundary` as an array."""
+        return _arcs_boundary(self.arc_array, self.kind_code)
 
     def boundary(self) -> list[float]:
         """Arc end angles (empty for the whole plane)."""
-        if self.kind == "plane":
-            return []
-        out: list[float] = []
-        for start, width in self.arcs:
-            out.append(start)
-            if width > 0:
-                out.append((start + width) % _TWO_PI)
-        return out
+        return self.ends.tolist()
 
     def distance(self, angle: float) -> float:
         """Angle from the direction ``angle`` to the set (0 inside; +∞ if empty)."""
-        if not self.arcs:
-            return np.inf
-        if self.contains(angle):
-            return 0.0
-        return min(circular_distance(angle, b) for b in self.boundary())
+        return float(_arcs_distance(self.arc_array, self.ends, float(angle), TOL))
 
     def middle(self) -> float:
         """A central direction: ray itself, fan bisector, half-plane inward normal;
         for a line or plane the one closest to :attr:`hint`."""
-        if self.kind in ("ray", "fan", "half-plane"):
-            start, width = self.arcs[0]
-            return (start + 0.5 * width) % _TWO_PI
-        hint = 0.0 if self.hint is None else self.hint
-        if self.kind == "line":
-            return min((a for a, _ in self.arcs), key=lambda a: (circular_distance(a, hint), a))
-        if self.dimension == 1:  # the whole line R^1 is handled as "line"; unreachable
-            return 0.0
-        return hint
+        hint = 0.0 if self.hint is None else float(self.hint)
+        return float(
+            _arcs_middle(
+                self.arc_array, self.kind_code, self.dimension, hint, self.hint is not None
+            )
+        )
+
+
+def angular_set(kind: int, dimension: int, angles: np.ndarray, has_hint: bool) -> AngularSet:
+    """The :class:`AngularSet` of a projection from :func:`_projected`'s kind code and
+    the angles of its vectors (:func:`projection_angles`)."""
+    arcs = _projection_arcs(kind, angles)
+    return AngularSet(
+        arcs=tuple((float(s), float(w)) for s, w in arcs.tolist()),
+        kind=ANGULAR_KINDS[kind],
+        dimension=dimension,
+        hint=float(angles[3]) if has_hint else None,
+    )
 
 
 def angular_projection(cone: Cone, rows: np.ndarray) -> AngularSet:
@@ -954,36 +1317,9 @@ def angular_projection(cone: Cone, rows: np.ndarray) -> AngularSet:
     rows : (d, 3)
         Orthonormal rows spanning the subspace (``R_a^(af)`` in the scaled space), d in {1, 2}.
     """
-    rows = np.asarray(rows, dtype=float).reshape(-1, 3)
+    rows = np.ascontiguousarray(np.asarray(rows, dtype=float).reshape(-1, 3))
     d = rows.shape[0]
     if d not in (1, 2):
         raise ValueError(f"rows: project onto 1 or 2 dimensions, got {d}")
-    g = cone.generators @ rows.T
-    padded = np.zeros((g.shape[0], 3))
-    padded[:, :d] = g
-    c = cone_from_generators(padded)
-    total = g.sum(axis=0) if g.size else np.zeros(d)
-    hint = None
-    if np.linalg.norm(total) > TOL:
-        hint = _angle(np.append(total, 0.0) if d == 1 else total)
-    kind = c.kind
-    if kind == "zero":
-        arcs: tuple[tuple[float, float], ...] = ()
-    elif kind == "ray":
-        arcs = ((_angle(c.rays[0]), 0.0),)
-    elif kind == "line":
-        a = _angle(c.lineality[0])
-        arcs = tuple(sorted(((a, 0.0), ((a + np.pi) % _TWO_PI, 0.0))))
-    elif kind == "fan":
-        a1, a2 = _angle(c.rays[0]), _angle(c.rays[1])
-        if (a2 - a1) % _TWO_PI < np.pi:
-            arcs = ((a1, (a2 - a1) % _TWO_PI),)
-        else:
-            arcs = ((a2, (a1 - a2) % _TWO_PI),)
-    elif kind == "half-plane":
-        a = _angle(c.lineality[0])
-        start = a if (_angle(c.rays[0]) - a) % _TWO_PI < np.pi else (a + np.pi) % _TWO_PI
-        arcs = ((start, np.pi),)
-    else:  # "plane"
-        arcs = ((0.0, _TWO_PI),)
-    return AngularSet(arcs=arcs, kind=kind, dimension=d, hint=hint)
+    kind, vectors, has_hint = _projected(np.ascontiguousarray(cone.generators), rows, TOL)
+    return angular_set(int(kind), d, projection_angles(vectors), bool(has_hint))

@@ -29,11 +29,15 @@ from planner_service.core._jit import kernel
 from planner_service.core.cones import (
     TOL,
     Cone,
+    ConeWork,
     Halfspaces,
     _complement,
     _cone_data,
-    _generated_halfspaces,
-    _intersection_data,
+    _cone_work,
+    _fit,
+    _generated_into,
+    _intersection_into,
+    _work_rows,
 )
 from planner_service.core.hfvc import Hfvc
 
@@ -51,6 +55,45 @@ ZERO_VELOCITY_TOL = 1e-9
 EIGEN_TOL = 1e-9
 
 
+# The row operations below are written as loops over one row of scratch, not as array
+# expressions (``u - np.sum(u * b) * b``), which allocate a temporary per operation.
+# Each sum runs from 0.0 in column order, as numba's ``np.sum`` does, so the compiled
+# results are the same bits as the array expressions'.
+@kernel(inline=True)
+def _row_dot(a: np.ndarray, i: int, b: np.ndarray, j: int) -> float:
+    """``a[i] · b[j]``, summed from 0.0 in column order."""
+    s = 0.0
+    for c in range(a.shape[1]):
+        s += a[i, c] * b[j, c]
+    return s
+
+
+@kernel(inline=True)
+def _row_subtract(a: np.ndarray, i: int, d: float, b: np.ndarray, j: int) -> None:
+    """``a[i] = a[i] - d * b[j]`` in place."""
+    for c in range(a.shape[1]):
+        a[i, c] = a[i, c] - d * b[j, c]
+
+
+@kernel(inline=True)
+def _row_divide(a: np.ndarray, i: int, d: float) -> None:
+    """``a[i] = a[i] / d`` in place."""
+    for c in range(a.shape[1]):
+        a[i, c] = a[i, c] / d
+
+
+@kernel(inline=True)
+def _orthonormalize_into(out: np.ndarray, k: int, u: np.ndarray, passes: int) -> None:
+    """Orthogonalize the row ``u[0]`` against ``out[:k]`` and normalize it, ``passes``
+    times, then store it as ``out[k]``."""
+    for _ in range(passes):
+        for j in range(k):
+            _row_subtract(u, 0, _row_dot(u, 0, out, j), out, j)
+        _row_divide(u, 0, np.sqrt(_row_dot(u, 0, u, 0)))
+    for c in range(u.shape[1]):
+        out[k, c] = u[0, c]
+
+
 @kernel
 def _orthonormal_rows(a: np.ndarray, tol: float) -> np.ndarray:
     """Orthonormal basis (rows) of the row space of ``a`` (m, n), by pivoted modified
@@ -60,26 +103,24 @@ def _orthonormal_rows(a: np.ndarray, tol: float) -> np.ndarray:
     work = a.copy()
     scale = 1.0
     for i in range(m):
-        scale = max(scale, np.sqrt(np.sum(work[i] * work[i])))
+        scale = max(scale, np.sqrt(_row_dot(work, i, work, i)))
     basis = np.empty((min(m, n), n))
+    u = np.empty((1, n))
     k = 0
     for _ in range(min(m, n)):
         best, best_n = -1, tol * scale
         for i in range(m):
-            nn = np.sqrt(np.sum(work[i] * work[i]))
+            nn = np.sqrt(_row_dot(work, i, work, i))
             if nn > best_n:
                 best, best_n = i, nn
         if best < 0:
             break
-        u = work[best] / best_n
-        for _ in range(2):  # "twice is enough"
-            for j in range(k):
-                u = u - np.sum(u * basis[j]) * basis[j]
-            u = u / np.sqrt(np.sum(u * u))
-        basis[k] = u
-        k += 1
+        for c in range(n):
+            u[0, c] = work[best, c] / best_n
+        _orthonormalize_into(basis, k, u, 2)  # "twice is enough"
         for i in range(m):
-            work[i] = work[i] - np.sum(work[i] * u) * u
+            _row_subtract(work, i, _row_dot(work, i, basis, k), basis, k)
+        k += 1
     return basis[:k].copy()
 
 
@@ -90,21 +131,21 @@ def _complement_rows(basis: np.ndarray, n: int) -> np.ndarray:
     cand = np.eye(n)
     for i in range(n):
         for j in range(basis.shape[0]):
-            cand[i] = cand[i] - np.sum(cand[i] * basis[j]) * basis[j]
+            _row_subtract(cand, i, _row_dot(cand, i, basis, j), basis, j)
     out = np.empty((n - basis.shape[0], n))
+    u = np.empty((1, n))
     for k in range(n - basis.shape[0]):
         best, best_n = 0, -1.0
         for i in range(n):
-            nn = np.sum(cand[i] * cand[i])
+            nn = _row_dot(cand, i, cand, i)
             if nn > best_n:
                 best, best_n = i, nn
-        u = cand[best] / np.sqrt(best_n)
-        for j in range(k):
-            u = u - np.sum(u * out[j]) * out[j]
-        u = u / np.sqrt(np.sum(u * u))
-        out[k] = u
+        root = np.sqrt(best_n)
+        for c in range(n):
+            u[0, c] = cand[best, c] / root
+        _orthonormalize_into(out, k, u, 1)
         for i in range(n):
-            cand[i] = cand[i] - np.sum(cand[i] * u) * u
+            _row_subtract(cand, i, _row_dot(cand, i, out, k), out, k)
     return out
 
 
@@ -147,8 +188,8 @@ def _servo(N: np.ndarray, G: np.ndarray, b: np.ndarray, rank_tol: float, eigen_t
     c_a = np.ascontiguousarray(c[:, 3:])
     for i in range(n_av):
         for j in range(i):
-            c_a[i] = c_a[i] - np.sum(c_a[i] * c_a[j]) * c_a[j]
-        c_a[i] = c_a[i] / np.sqrt(np.sum(c_a[i] * c_a[i]))
+            _row_subtract(c_a, i, _row_dot(c_a, i, c_a, j), c_a, j)
+        _row_divide(c_a, i, np.sqrt(_row_dot(c_a, i, c_a, i)))
     r_a = np.vstack((_complement(c_a), c_a))
     return n_av, r_a, c_a @ v_star[3:]
 
@@ -216,8 +257,34 @@ def _crashing(
     all_fixed: Halfspaces, rows: np.ndarray, omega: np.ndarray, zero_tol: float, tol: float
 ) -> bool:
     """``C_AF ∩ C_v ≠ {0}`` for ``C_AF`` by its halfspaces and ``C_v`` of ``(R_a^(av), ω_av)``."""
-    cv = _generated_halfspaces(_velocity_cone_generators(rows, omega, zero_tol), tol)
-    meet = _intersection_data(all_fixed, cv, tol)
+    n = all_fixed.inequalities.shape[0] + all_fixed.equalities.shape[0] + 2 * rows.shape[0]
+    return _crashing_into(all_fixed, rows, omega, zero_tol, _cone_work(_work_rows(n)), tol)
+
+
+@kernel
+def _crashing_into(
+    all_fixed: Halfspaces,
+    rows: np.ndarray,
+    omega: np.ndarray,
+    zero_tol: float,
+    w: ConeWork,
+    tol: float,
+) -> bool:
+    """:func:`_crashing` on the buffers ``w``: ``C_v``'s generators (those of
+    :func:`_velocity_cone_generators`, in its order) go straight into ``w.gens``."""
+    n = rows.shape[0]
+    gens = _fit(w.gens, 2 * n)
+    k = n
+    for i in range(n):
+        for c in range(3):
+            gens[i, c] = -rows[i, c]
+        if abs(omega[i]) <= zero_tol:
+            for c in range(3):
+                gens[k, c] = rows[i, c]
+            k += 1
+    facets, _, comp = _generated_into(gens, k, w, tol)
+    # _intersection_into reads both cones' rows before it writes to w.
+    meet = _intersection_into(all_fixed, Halfspaces(facets, comp), w, tol)
     return meet.span.shape[0] > 0
 
 

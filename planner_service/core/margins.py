@@ -27,10 +27,10 @@ from planner_service.core.cones import (
     Cone,
     ConeArrays,
     Halfspaces,
+    _cone_subset,
     _dot3,
-    _generators,
+    _generators_into,
     _intersection_data,
-    _subset,
 )
 from planner_service.core.contacts import ContactSystem
 from planner_service.core.modes import mode_wrench_cones
@@ -104,17 +104,26 @@ def _sigma(outer: ConeArrays, inner_gens: np.ndarray) -> float:
 @kernel(inline=True)
 def _is_same_cone(outer: ConeArrays, mode: ConeArrays, tol: float) -> bool:
     """Whether ``C_m`` equals ``outer``; as ``C_m ⊆ outer`` always, iff ``outer ⊆ C_m``."""
-    return outer.span.shape[0] == mode.span.shape[0] and _subset(
-        _generators(outer), Halfspaces(mode.facets, mode.complement), tol
+    return outer.span.shape[0] == mode.span.shape[0] and _cone_subset(
+        outer, Halfspaces(mode.facets, mode.complement), tol
     )
 
 
 @kernel(inline=True)
 def _phi_g(env: ConeArrays, hand: ConeArrays, mode: ConeArrays, tol: float) -> float:
     """Φ_g from the arrays of ``C_e``, ``C_h`` and ``C_m = C_e ∩ C_h`` (docs/method.md §5)."""
+    n = 2 * mode.lineality.shape[0] + mode.rays.shape[0]
+    return _phi_g_into(env, hand, mode, np.empty((n, 3)), tol)
+
+
+@kernel(inline=True)
+def _phi_g_into(
+    env: ConeArrays, hand: ConeArrays, mode: ConeArrays, buf: np.ndarray, tol: float
+) -> float:
+    """:func:`_phi_g` with ``C_m``'s canonical generators written to ``buf`` (enough rows)."""
     if mode.rays.shape[0] == 0 and mode.lineality.shape[0] == 0:
         return 0.0
-    mg = _generators(mode)
+    mg = buf[: _generators_into(mode, buf)]
     if _is_same_cone(env, mode, tol):
         return _sigma(hand, mg)
     if _is_same_cone(hand, mode, tol):

@@ -35,18 +35,20 @@ from planner_service.core.cones import (
     TOL,
     Cone,
     ConeSet,
-    Halfspaces,
     PackedCones,
     _complement,
-    _cone_data,
+    _cone_work,
     _dot3,
-    _halfspace_data,
+    _fit,
+    _generated_cone,
+    _halfspace_into,
     _new_buffers,
     _pack,
     _packed_result,
     _span_basis,
     _stack,
     _unit_rows,
+    _work_rows,
     cone_from_generators,
 )
 from planner_service.core.contacts import ContactSystem
@@ -320,18 +322,62 @@ def _edge_rows(edges: np.ndarray, code: np.ndarray) -> np.ndarray:
     """Edge wrenches kept by one group mode: ``f`` both, ``l`` the right edge
     (friction opposes sliding), ``r`` the left edge, ``s`` none (paper §III-A).
     ``edges`` is (k, 2, 3): (left, right)."""
-    k = code.shape[0]
-    out = np.empty((2 * k, 3))
+    out = np.empty((2 * code.shape[0], 3))
+    return out[: _edge_rows_into(edges, code, out)].copy()
+
+
+@kernel(inline=True)
+def _edge_rows_into(edges: np.ndarray, code: np.ndarray, out: np.ndarray) -> int:
+    """:func:`_edge_rows` written to ``out`` (``2 k`` rows); returns their count."""
     n = 0
-    for i in range(k):
+    for i in range(code.shape[0]):
         c = code[i]
         if c == _F or c == _R:
-            out[n] = edges[i, 0]
+            for q in range(3):
+                out[n, q] = edges[i, 0, q]
             n += 1
         if c == _F or c == _L:
-            out[n] = edges[i, 1]
+            for q in range(3):
+                out[n, q] = edges[i, 1, q]
             n += 1
-    return out[:n].copy()
+    return n
+
+
+@kernel(inline=True)
+def _face_planes_into(
+    normal: np.ndarray, tangent: np.ndarray, code: np.ndarray, raw: np.ndarray
+) -> tuple[int, int]:
+    """The closed velocity face ``{−M v >= 0, E v = 0}`` of one group mode (the rows of
+    :func:`_face_rows`, ``M`` negated) written to ``raw`` (``3 k`` rows): ``−M`` first,
+    then ``E``; returns their counts. ``−M``: ``a`` of separating contacts, ``t``
+    sliding left, ``−t`` sliding right."""
+    k = code.shape[0]
+    ns = 0
+    for i in range(k):
+        c = code[i]
+        if c == _F:
+            continue
+        for q in range(3):
+            if c == _S:
+                raw[ns, q] = normal[i, q]  # −(−a): the same bits
+            elif c == _L:
+                raw[ns, q] = tangent[i, q]
+            else:
+                raw[ns, q] = -tangent[i, q]
+        ns += 1
+    ne = ns
+    for i in range(k):
+        c = code[i]
+        if c == _S:
+            continue
+        for q in range(3):
+            raw[ne, q] = normal[i, q]
+        ne += 1
+        if c == _F:
+            for q in range(3):
+                raw[ne, q] = tangent[i, q]
+            ne += 1
+    return ns, ne - ns
 
 
 @kernel
@@ -387,11 +433,25 @@ def _group_data(rows: GroupRows, max_contacts: int, tol: float) -> GroupData:
     n = codes.shape[0]
     wb, wc, wo = _new_buffers(n)
     fb, fc, fo = _new_buffers(n)
+    k = codes.shape[1]
+    w = _cone_work(_work_rows(3 * k))  # each cone is built in w, then packed
+    raw = np.empty((3 * k, 3))
     for i in range(n):
-        _pack(_cone_data(_edge_rows(rows.edges, codes[i]), tol), wb, wc, wo, i)
-        face = _face_rows(rows.normal, rows.tangent, codes[i])
-        _pack(_halfspace_data(Halfspaces(-face.strict, face.equalities), tol), fb, fc, fo, i)
+        gens = _fit(w.gens, 2 * k)
+        n_edges = _edge_rows_into(rows.edges, codes[i], gens)
+        _pack(_generated_cone(gens, n_edges, w, tol), wb, wc, wo, i)
+        ns, ne = _face_planes_into(rows.normal, rows.tangent, codes[i], raw)
+        _pack(_halfspace_into(raw[:ns], raw[ns : ns + ne], w, tol), fb, fc, fo, i)
     return GroupData(codes, _packed_result(wb, wc, wo), _packed_result(fb, fc, fo))
+
+
+@kernel
+def _group_data_flat(
+    normal: np.ndarray, tangent: np.ndarray, edges: np.ndarray, max_contacts: int, tol: float
+) -> GroupData:
+    """:func:`_group_data` of ``GroupRows(normal, tangent, edges)``: the entry point from
+    Python (numba types a NamedTuple argument in Python, about 1 µs, arrays in C)."""
+    return _group_data(GroupRows(normal, tangent, edges), max_contacts, tol)
 
 
 def _codes_to_strings(codes: np.ndarray) -> tuple[str, ...]:
@@ -519,7 +579,7 @@ class GroupModes:
         key = (n.shape[0], n.tobytes(), t.tobytes(), e.tobytes())
         group = _GROUP_CACHE.get(key)
         if group is None:
-            group = _GROUP_CACHE[key] = cls.build(n, t, e)
+            group = _GROUP_CACHE[key] = cls._build(n, t, e)
             if len(_GROUP_CACHE) > GROUP_CACHE_SIZE:
                 del _GROUP_CACHE[next(iter(_GROUP_CACHE))]
         else:
@@ -532,10 +592,15 @@ class GroupModes:
     ) -> GroupModes:
         """Enumerate the group's modes and build all their cones in one compiled pass."""
         check_group_rows(normal_rows, tangent_rows, edges)
-        rows = GroupRows(
+        return cls._build(
             _contiguous(normal_rows), _contiguous(tangent_rows), _contiguous(edges, (-1, 2, 3))
         )
-        data = _group_data(rows, MAX_CONTACTS_PER_GROUP, TOL)
+
+    @classmethod
+    def _build(cls, normal: np.ndarray, tangent: np.ndarray, edges: np.ndarray) -> GroupModes:
+        """:meth:`build` of rows already checked and contiguous float64 (k, 3), (k, 2, 3)."""
+        # Arrays, not a GroupRows: see _group_data_flat.
+        data = _group_data_flat(normal, tangent, edges, MAX_CONTACTS_PER_GROUP, TOL)
         return cls(
             _codes_to_strings(data.codes),
             ConeSet(data.wrench_cones),

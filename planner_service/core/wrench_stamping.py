@@ -32,12 +32,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
 from functools import cached_property
-from itertools import combinations_with_replacement
 from typing import Any
 
 import numpy as np
 
 from planner_service.core import batch as _b
+from planner_service.core import force_choice as _fc
 from planner_service.core.cones import (
     TOL,
     AngularSet,
@@ -281,7 +281,7 @@ class ModeAnalysis:
         arrays = _ANALYSIS_CACHE.get(key)
         if arrays is None:
             s = self.system
-            arrays = _ANALYSIS_CACHE[key] = _b._analyze(
+            arrays = _ANALYSIS_CACHE[key] = _b.analyze_groups(
                 env.wrench_cones.packed,
                 hand.wrench_cones.packed,
                 env.index["f" * s.n_env],
@@ -384,6 +384,15 @@ def goal_reachable(face_generators: np.ndarray, G: np.ndarray, b: np.ndarray) ->
     return relint_contains_generated(_b._times_transpose(g, G), b)
 
 
+def _packed_sets(sets: list[AngularSet]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Angular sets as the kernels take them: all arcs, per-set offsets, kind codes."""
+    counts = [len(o.arcs) for o in sets]
+    offsets = np.zeros(len(sets) + 1, np.int64)
+    offsets[1:] = np.cumsum(counts)
+    arcs = np.concatenate([o.arc_array for o in sets]) if sets else np.zeros((0, 2))
+    return arcs, offsets, np.array([o.kind_code for o in sets], np.int64)
+
+
 def choose_force_direction(
     goal: AngularSet, others: list[AngularSet]
 ) -> tuple[float, float] | None:
@@ -393,7 +402,8 @@ def choose_force_direction(
     ``η_af`` and ``Φ_c`` (paper eq. choice of force, §IV-B). The objective
     ``min_k dist(θ, S_k)`` is piecewise linear in the angle ``θ`` with slopes ±1, so its
     maximum over the goal's arcs is at an arc end or where two boundary distances
-    balance: a midpoint of two boundary angles (either way round the circle).
+    balance: a midpoint of two boundary angles (either way round the circle); the
+    kernel :func:`planner_service.core.force_choice._choose` tries them in order.
 
     Returns
     -------
@@ -401,35 +411,25 @@ def choose_force_direction(
         ``phi_c`` is +∞ when no other projection is non-trivial ("a projection equal
         to {0} excludes nothing"); ``None`` when every goal direction is covered.
     """
-    others = [o for o in others if not o.is_empty]
-    if not others:
-        return goal.middle(), math.inf
-    if goal.dimension == 1:
-        candidates = [0.0, math.pi]
-    else:
-        ends = [e for o in others for e in o.boundary()]
-        candidates = list(goal.boundary())
-        for a, c in combinations_with_replacement(ends, 2):
-            mid = 0.5 * (a + c)
-            candidates += [mid % (2 * math.pi), (mid + math.pi) % (2 * math.pi)]
-        if not candidates:  # goal and others are whole planes
-            candidates = [goal.middle()]
-    best: tuple[float, float] | None = None
-    for theta in candidates:
-        if not goal.contains(theta):
-            continue
-        margin = control_margin(theta, others)
-        if best is None or margin > best[1] + ANGLE_TOL:
-            best = (theta, margin)
-    if best is None or best[1] <= ANGLE_TOL:
-        return None
-    return best
+    found, angle, phi_c = _fc._choose(
+        goal.arc_array,
+        goal.kind_code,
+        goal.dimension,
+        0.0 if goal.hint is None else float(goal.hint),
+        goal.hint is not None,
+        *_packed_sets(others),
+        TOL,
+        ANGLE_TOL,
+    )
+    return (float(angle), float(phi_c)) if found else None
 
 
 def control_margin(angle: float, others: list[AngularSet]) -> float:
     """Φ_c of the force direction at ``angle``: its angle to the nearest of the other
     compatible modes' projections (+∞ when none is non-trivial; docs/method.md §7 step 5)."""
-    return min((o.distance(angle) for o in others if not o.is_empty), default=math.inf)
+    arcs, offsets, kinds = _packed_sets(others)
+    ends, end_offsets = _fc._boundaries(arcs, offsets, kinds)
+    return float(_fc._margin(float(angle), arcs, offsets, ends, end_offsets, TOL))
 
 
 def _direction(angle: float, dimension: int) -> np.ndarray:
@@ -545,7 +545,7 @@ def _stamps(analysis: ModeAnalysis, G: np.ndarray, b: np.ndarray, asked: np.ndar
         for k in np.flatnonzero(a.feasible & asked).tolist():
             m = space.modes[k]
             reach[k] = goal_reachable(analysis.velocity_generators[m], G, b)
-    return _b._stamp_modes(
+    return _b.stamp_modes(
         env.faces.packed,
         hand.faces.packed,
         env.code_array,
@@ -577,41 +577,55 @@ _KERNEL_STATUS = (
 )
 
 
-def _candidate(analysis: ModeAnalysis, st: _b.Stamps, k: int, force_magnitude: float) -> Candidate:
-    """The :class:`Candidate` of mode ``k`` from the kernel's stamps: the choice of
-    force (docs/method.md §7 steps 4–5) for a pending mode, a plain record otherwise."""
+def _choices(analysis: ModeAnalysis, st: _b.Stamps) -> _fc.ForceChoices:
+    """The choice of force (docs/method.md §7 steps 4–5) of every pending mode of ``st``."""
+    a = analysis.arrays
+    return _fc.choose_forces(
+        st.status,
+        st.n_av,
+        st.R_a,
+        st.compatible,
+        st.compatible_offsets,
+        a.slot,
+        a.mode_cones.rays,
+        a.mode_cones.lineality,
+        a.mode_cones.offsets,
+        TOL,
+        ANGLE_TOL,
+    )
+
+
+def _candidate(
+    analysis: ModeAnalysis,
+    st: _b.Stamps,
+    choices: _fc.ForceChoices | None,
+    k: int,
+    force_magnitude: float,
+) -> Candidate:
+    """The :class:`Candidate` of mode ``k`` from the kernels' stamps and choices of
+    force (``choices`` may be ``None`` when no mode is pending)."""
     mode = analysis.space.modes[k]
     code = int(st.status[k])
     if code == _b.F_INFEASIBLE:
         return Candidate(mode, Status.F_INFEASIBLE, 0.0)
     phi_g = float(analysis.arrays.phi_g[k])
-    if code not in (_b.SOLUTION, _b.PENDING):
+    if code == _b.PENDING:
+        assert choices is not None
+        code = int(choices.status[k])
+    if code != _b.SOLUTION:
         return Candidate(mode, _KERNEL_STATUS[code], phi_g)
     n_av = int(st.n_av[k])
     n_af = 3 - n_av
     L = analysis.system.characteristic_length
     R = np.array(st.R_a[k])
-    if code == _b.SOLUTION:  # n_af = 0 and no competitor
+    if n_af == 0:  # no competitor
         eta = np.zeros(0)
         phi_c = math.inf
     else:
-        lo, hi = int(st.compatible_offsets[k]), int(st.compatible_offsets[k + 1])
-        p = R[:n_af]  # R_a^(af), the scaled force rows
-        goal = angular_projection(analysis._cone_at(k), p)
-        compatible = st.compatible[lo:hi].tolist()
-        if goal.is_empty:
-            # The goal's wrenches have no force-controlled component: only η_af = 0,
-            # which every other compatible mode's cone contains as well.
-            if compatible:
-                return Candidate(mode, Status.F_INDISTINGUISHABLE, phi_g)
-            eta, phi_c = np.zeros(n_af), math.inf
-        else:
-            others = [angular_projection(analysis._cone_at(q), p) for q in compatible]
-            choice = choose_force_direction(goal, others)
-            if choice is None:
-                return Candidate(mode, Status.F_INDISTINGUISHABLE, phi_g)
-            angle, phi_c = choice
-            eta = -force_magnitude * _direction(angle, n_af)
+        assert choices is not None
+        angle, phi_c = float(choices.angle[k]), float(choices.phi_c[k])
+        # NaN angle: the goal's wrenches have no force-controlled component, η_af = 0.
+        eta = np.zeros(n_af) if math.isnan(angle) else -force_magnitude * _direction(angle, n_af)
     # R_a orthonormal by construction (hybrid servoing); η_af completes the HFVC.
     hfvc = Hfvc.from_scaled(R, n_af, st.omega_av[k, :n_av], eta, L, validate=False)
     return Candidate(mode, Status.SOLUTION, phi_g, phi_c, min(phi_c, phi_g), hfvc)
@@ -624,7 +638,9 @@ def _stamp(
     k = analysis.mode_index(mode)
     asked = np.zeros(analysis.arrays.feasible.shape[0], np.bool_)
     asked[k] = True
-    return _candidate(analysis, _stamps(analysis, G, b, asked), k, force_magnitude)
+    st = _stamps(analysis, G, b, asked)
+    choices = _choices(analysis, st) if st.status[k] == _b.PENDING else None
+    return _candidate(analysis, st, choices, k, force_magnitude)
 
 
 def shared_grasping_control(
@@ -658,9 +674,11 @@ def shared_grasping_control(
     n = analysis.arrays.feasible.shape[0]
     st = _stamps(analysis, G, b, np.ones(n, np.bool_))
     status = st.status
+    pending = status == _b.PENDING
+    choices = _choices(analysis, st) if pending.any() else None
     finished = {
-        k: _candidate(analysis, st, k, force_magnitude)
-        for k in np.flatnonzero((status == _b.PENDING) | (status == _b.SOLUTION)).tolist()
+        k: _candidate(analysis, st, choices, k, force_magnitude)
+        for k in np.flatnonzero(pending | (status == _b.SOLUTION)).tolist()
     }
     # The best: first in the order of _sort_candidates among the solutions with Ψ > 0
     # (decreasing Ψ, then decreasing Φ_g, then mode order), found among the few
@@ -686,7 +704,7 @@ def shared_grasping_control(
         # order (the order of _sort_candidates; lexsort is stable, its last key is the first).
         order = np.lexsort((np.arange(n), -phi_g, -psi, ~solution)).tolist()
         return tuple(
-            finished[k] if k in finished else _candidate(analysis, st, k, force_magnitude)
+            finished[k] if k in finished else _candidate(analysis, st, choices, k, force_magnitude)
             for k in order
         )
 

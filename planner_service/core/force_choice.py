@@ -1,0 +1,351 @@
+"""The choice of force of Procedure WrenchStamping, compiled (docs/method.md §7 steps 4–5;
+paper §IV-B, "choice of force").
+
+For a mode ``m*`` whose velocity half is found with ``n_af >= 1`` force-controlled
+directions (left ``PENDING`` by the batched stamping, :mod:`planner_service.core.batch`), the
+cone ``C_m*`` and the cones ``C_m`` of its compatible modes are projected onto the
+force-controlled rows ``P = R_a^(af)``; the unit force direction ``a ∈ P(C_m*)``
+farthest in angle from the union of the other projections is chosen, and that angle
+is ``Φ_c`` (+∞ when no other projection is non-trivial). When every direction of
+``P(C_m*)`` is covered the mode is F-indistinguishable.
+
+:func:`choose_forces` does this for every pending mode of a selection in two compiled
+passes with one numpy call between them:
+
+1. :func:`_pending_projections`: every projection's kind and the 2-vectors whose
+   angles its arcs need (:func:`~planner_service.core.cones._projected`);
+2. the angles, by numpy's ``arctan2`` (:func:`~planner_service.core.cones.projection_angles`):
+   on CPUs with AVX-512 numpy's ``arctan2`` differs from the C library's (what
+   compiled code calls) in the last bit for a few per cent of arguments (7 % of
+   random ones on this project's machine); numpy's keeps both tiers, and the
+   Python API (:func:`~planner_service.core.cones.angular_projection`), on the same bits;
+3. :func:`_choose_pending`: the arcs, the candidate angles, the choice and ``Φ_c``.
+
+The per-set kernels (:func:`_choose`, :func:`_margin` here, the arc kernels of
+:mod:`planner_service.core.cones`) are also what the public Python functions call
+(:func:`~planner_service.core.wrench_stamping.choose_force_direction`,
+:func:`~planner_service.core.wrench_stamping.control_margin`,
+:class:`~planner_service.core.cones.AngularSet`), so each formula has one implementation.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from planner_service.core._jit import kernel
+from planner_service.core.batch import F_INDISTINGUISHABLE, PENDING, SOLUTION
+from planner_service.core.cones import (
+    ZERO_KIND,
+    _arcs_boundary,
+    _arcs_contain,
+    _arcs_distance,
+    _arcs_middle,
+    _projected,
+    _projection_arcs,
+    _stack_pm,
+    projection_angles,
+)
+
+#: ``status`` of a mode that was not pending (no choice of force made); the others are
+#: :data:`~planner_service.core.batch.SOLUTION` and ``F_INDISTINGUISHABLE``.
+NOT_CHOSEN = -1
+
+
+class ForceChoices(NamedTuple):
+    """The choice of force of every mode of a selection (mode order)."""
+
+    status: np.ndarray
+    """(n_modes,) int8: ``SOLUTION``, ``F_INDISTINGUISHABLE`` or ``NOT_CHOSEN``."""
+    angle: np.ndarray
+    """(n_modes,) angle of the force direction of a solution, NaN when the mode's
+    projection is ``{0}`` (``η_af = 0``)."""
+    phi_c: np.ndarray
+    """(n_modes,) Φ_c of a solution (+∞ when nothing competes)."""
+
+
+@kernel
+def _boundaries(
+    arcs: np.ndarray, offsets: np.ndarray, kinds: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The arc ends (:func:`~planner_service.core.cones._arcs_boundary`) of the angular
+    sets ``arcs[offsets[i]:offsets[i + 1]]`` (kinds ``kinds[i]``), packed: set ``i``'s are
+    ``ends[end_offsets[i]:end_offsets[i + 1]]``."""
+    n = kinds.shape[0]
+    ends = np.empty(2 * arcs.shape[0])
+    end_offsets = np.zeros(n + 1, np.int64)
+    for i in range(n):
+        b = _arcs_boundary(arcs[offsets[i] : offsets[i + 1]], kinds[i])
+        lo = end_offsets[i]
+        ends[lo : lo + b.shape[0]] = b
+        end_offsets[i + 1] = lo + b.shape[0]
+    return ends[: end_offsets[n]], end_offsets
+
+
+@kernel(inline=True)
+def _margin(
+    angle: float,
+    arcs: np.ndarray,
+    offsets: np.ndarray,
+    ends: np.ndarray,
+    end_offsets: np.ndarray,
+    tol: float,
+) -> float:
+    """Φ_c of the direction at ``angle``: its angle to the nearest of the angular sets
+    ``arcs[offsets[i]:offsets[i + 1]]`` with their ends (:func:`_boundaries`); +∞ when
+    all are empty."""
+    best = np.inf
+    for i in range(offsets.shape[0] - 1):
+        lo, hi = offsets[i], offsets[i + 1]
+        if hi > lo:
+            d = _arcs_distance(arcs[lo:hi], ends[end_offsets[i] : end_offsets[i + 1]], angle, tol)
+            if d < best:
+                best = d
+    return best
+
+
+@kernel(inline=True)
+def _consider(
+    theta: float,
+    goal_arcs: np.ndarray,
+    arcs: np.ndarray,
+    offsets: np.ndarray,
+    ends: np.ndarray,
+    end_offsets: np.ndarray,
+    tol: float,
+    angle_tol: float,
+    found: bool,
+    best_angle: float,
+    best_margin: float,
+) -> tuple[bool, float, float]:
+    """One candidate angle of :func:`_choose`: the new best (found, angle, margin)."""
+    if not _arcs_contain(goal_arcs, theta, tol):
+        return found, best_angle, best_margin
+    margin = _margin(theta, arcs, offsets, ends, end_offsets, tol)
+    if not found or margin > best_margin + angle_tol:
+        return True, theta, margin
+    return found, best_angle, best_margin
+
+
+@kernel
+def _choose(
+    goal_arcs: np.ndarray,
+    goal_kind: int,
+    dimension: int,
+    hint: float,
+    has_hint: bool,
+    arcs: np.ndarray,
+    offsets: np.ndarray,
+    kinds: np.ndarray,
+    tol: float,
+    angle_tol: float,
+) -> tuple[bool, float, float]:
+    """The direction of the goal's arcs farthest in angle from the other sets (packed
+    like :func:`_boundaries`; empty ones exclude nothing): ``(found, angle, Φ_c)``.
+
+    ``min_k dist(θ, S_k)`` is piecewise linear in ``θ`` with slopes ±1, so its maximum
+    over the goal's arcs is at an arc end or where two boundary distances balance: a
+    midpoint of two boundary angles (either way round the circle). The candidates, in
+    order: the goal's arc ends, then for each pair ``i <= j`` of the others' ends the
+    two midpoints; a later candidate wins only by more than ``angle_tol``. In R^1 the
+    candidates are the two directions 0 and π. Not found: every goal direction is
+    within ``angle_tol`` of another set.
+    """
+    if offsets[-1] == 0:  # no other set has a direction
+        return True, _arcs_middle(goal_arcs, goal_kind, dimension, hint, has_hint), np.inf
+    ends, end_offsets = _boundaries(arcs, offsets, kinds)
+    found, best_angle, best_margin = False, 0.0, 0.0
+    if dimension == 1:
+        for theta in (0.0, math.pi):
+            found, best_angle, best_margin = _consider(
+                theta, goal_arcs, arcs, offsets, ends, end_offsets, tol, angle_tol,
+                found, best_angle, best_margin,
+            )  # fmt: skip
+    else:
+        goal_ends = _arcs_boundary(goal_arcs, goal_kind)
+        k = ends.shape[0]
+        if goal_ends.shape[0] == 0 and k == 0:  # goal and others are whole planes
+            theta = _arcs_middle(goal_arcs, goal_kind, dimension, hint, has_hint)
+            found, best_angle, best_margin = _consider(
+                theta, goal_arcs, arcs, offsets, ends, end_offsets, tol, angle_tol,
+                found, best_angle, best_margin,
+            )  # fmt: skip
+        for t in range(goal_ends.shape[0]):
+            found, best_angle, best_margin = _consider(
+                goal_ends[t], goal_arcs, arcs, offsets, ends, end_offsets, tol, angle_tol,
+                found, best_angle, best_margin,
+            )  # fmt: skip
+        for i in range(k):
+            for j in range(i, k):
+                mid = 0.5 * (ends[i] + ends[j])
+                for theta in (mid % (2 * math.pi), (mid + math.pi) % (2 * math.pi)):
+                    found, best_angle, best_margin = _consider(
+                        theta, goal_arcs, arcs, offsets, ends, end_offsets, tol, angle_tol,
+                        found, best_angle, best_margin,
+                    )  # fmt: skip
+    if not found or best_margin <= angle_tol:
+        return False, best_angle, best_margin
+    return True, best_angle, best_margin
+
+
+@kernel
+def _pending_projections(
+    status: np.ndarray,
+    n_av: np.ndarray,
+    r_a: np.ndarray,
+    compatible: np.ndarray,
+    compatible_offsets: np.ndarray,
+    slot: np.ndarray,
+    rays: np.ndarray,
+    lineality: np.ndarray,
+    cone_offsets: np.ndarray,
+    tol: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Pass 1 of :func:`choose_forces`: the projections by ``R_a^(af)`` of each pending
+    mode's ``C_m`` and then its compatible modes' (none after a goal projection ``{0}``:
+    nothing is chosen then).
+
+    Returns ``offsets`` (projections of mode ``k``: ``offsets[k]:offsets[k + 1]``),
+    and per projection its kind, its (4, 2) vectors and whether its hint is defined
+    (:func:`~planner_service.core.cones._projected`). The packed cones are
+    ``C_m`` of the analysis (``slot[m] < 0``: ``C_m = {0}``).
+    """
+    n = status.shape[0]
+    offsets = np.zeros(n + 1, np.int64)
+    for m in range(n):
+        count = 0
+        if status[m] == PENDING:
+            count = 1 + compatible_offsets[m + 1] - compatible_offsets[m]
+        offsets[m + 1] = offsets[m] + count
+    total = offsets[n]
+    kinds = np.zeros(total, np.int64)
+    vectors = np.zeros((total, 4, 2))
+    has_hint = np.zeros(total, np.bool_)
+    for m in range(n):
+        if status[m] != PENDING:
+            continue
+        rows = np.ascontiguousarray(r_a[m, : 3 - n_av[m]])  # R_a^(af), the scaled force rows
+        j = offsets[m]
+        for t in range(offsets[m + 1] - offsets[m]):
+            q = m if t == 0 else compatible[compatible_offsets[m] + t - 1]
+            s = slot[q]
+            if s >= 0:
+                gens = _stack_pm(
+                    lineality[cone_offsets[1, s] : cone_offsets[1, s + 1]],
+                    rays[cone_offsets[0, s] : cone_offsets[0, s + 1]],
+                )
+                kind, vec, hint = _projected(gens, rows, tol)
+                kinds[j + t] = kind
+                vectors[j + t] = vec
+                has_hint[j + t] = hint
+            if t == 0 and kinds[j] == ZERO_KIND:
+                break  # the goal's wrenches have no force-controlled component
+    return offsets, kinds, vectors, has_hint
+
+
+@kernel
+def _choose_pending(
+    status: np.ndarray,
+    n_av: np.ndarray,
+    compatible_offsets: np.ndarray,
+    offsets: np.ndarray,
+    kinds: np.ndarray,
+    angles: np.ndarray,
+    has_hint: np.ndarray,
+    tol: float,
+    angle_tol: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pass 3 of :func:`choose_forces`: the arcs of every projection of pass 1 (with the
+    angles of its vectors) and the choice of force of every pending mode."""
+    n = status.shape[0]
+    out_status = np.full(n, NOT_CHOSEN, np.int8)
+    out_angle = np.full(n, np.nan)
+    out_phi = np.zeros(n)
+    for m in range(n):
+        if status[m] != PENDING:
+            continue
+        j = offsets[m]
+        if kinds[j] == ZERO_KIND:
+            # The goal's wrenches have no force-controlled component: only η_af = 0,
+            # which every other compatible mode's cone contains as well.
+            if compatible_offsets[m + 1] > compatible_offsets[m]:
+                out_status[m] = F_INDISTINGUISHABLE
+            else:
+                out_status[m] = SOLUTION
+                out_phi[m] = np.inf
+            continue
+        n_others = offsets[m + 1] - j - 1
+        arcs = np.zeros((2 * n_others, 2))
+        arc_offsets = np.zeros(n_others + 1, np.int64)
+        for t in range(n_others):
+            a = _projection_arcs(kinds[j + 1 + t], angles[j + 1 + t])
+            lo = arc_offsets[t]
+            arcs[lo : lo + a.shape[0]] = a
+            arc_offsets[t + 1] = lo + a.shape[0]
+        found, angle, phi_c = _choose(
+            _projection_arcs(kinds[j], angles[j]),
+            kinds[j],
+            3 - n_av[m],
+            angles[j, 3],
+            has_hint[j],
+            arcs,
+            arc_offsets,
+            kinds[j + 1 : offsets[m + 1]],
+            tol,
+            angle_tol,
+        )
+        if found:
+            out_status[m] = SOLUTION
+            out_angle[m] = angle
+            out_phi[m] = phi_c
+        else:
+            out_status[m] = F_INDISTINGUISHABLE
+    return out_status, out_angle, out_phi
+
+
+def choose_forces(
+    status: np.ndarray,
+    n_av: np.ndarray,
+    r_a: np.ndarray,
+    compatible: np.ndarray,
+    compatible_offsets: np.ndarray,
+    slot: np.ndarray,
+    rays: np.ndarray,
+    lineality: np.ndarray,
+    cone_offsets: np.ndarray,
+    tol: float,
+    angle_tol: float,
+) -> ForceChoices:
+    """The choice of force of every pending mode of a selection (module docstring).
+
+    Parameters
+    ----------
+    status, n_av, r_a, compatible, compatible_offsets : np.ndarray
+        The fields of :class:`~planner_service.core.batch.Stamps`.
+    slot, rays, lineality, cone_offsets : np.ndarray
+        ``C_m`` of every mode: :class:`~planner_service.core.batch.Analysis` ``slot`` and
+        its packed ``mode_cones`` (``rays``, ``lineality``, ``offsets``).
+    tol : float
+        Zero threshold of the cone kernels (:data:`~planner_service.core.cones.TOL`).
+    angle_tol : float
+        Margin below which a direction counts as covered
+        (:data:`~planner_service.core.wrench_stamping.ANGLE_TOL`).
+    """
+    offsets, kinds, vectors, has_hint = _pending_projections(
+        status, n_av, r_a, compatible, compatible_offsets, slot, rays, lineality, cone_offsets, tol
+    )
+    return ForceChoices(
+        *_choose_pending(
+            status,
+            n_av,
+            compatible_offsets,
+            offsets,
+            kinds,
+            projection_angles(vectors),
+            has_hint,
+            tol,
+            angle_tol,
+        )
+    )
