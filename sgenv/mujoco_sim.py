@@ -10,24 +10,29 @@ plane (x, y) is MuJoCo's (x, z) plane, scene angles turn about MuJoCo -y):
   contacts with the table and the palm (one point per corner, as the scene's), the box
   the fingertip's.
 * **Table** -- a static plane per table surface, through its contacts.
-* **Hand** -- the palm box or the fingertip sphere on a planar body with the same
-  three joints. It is a stiff position-controlled robot like PyBullet's motors:
-  before every step its joint velocities are set to the commanded rate plus
-  ``hand_position_gain`` of the pose error per step (what PyBullet's
-  ``POSITION_CONTROL`` motor with velocityGain 1 asks its constraint), and it
+* **Hand** -- the palm box (with a sphere of ``CORNER_RADIUS`` inside each corner,
+  which carries its edges' contacts with the object's faces) or the fingertip sphere
+  on a planar body with the same three joints. It is a stiff position-controlled
+  robot like PyBullet's motors: before every step its joint velocities are set to the
+  commanded rate plus ``hand_position_gain`` of the pose error per step (what
+  PyBullet's ``POSITION_CONTROL`` motor with velocityGain 1 asks its constraint), and it
   weighs ``HAND_MASS`` (gravity compensated) so the contacts do not deflect it
   within a step. The wrist sensor is Newton's law of the real hand
   (``SimConfig.hand_mass``): ``f = m a - (contact wrench on the hand)`` at H's
   origin, tared, in H -- the contact wrench is MuJoCo's ``qfrc_constraint`` of the
   hand's joints (their axes are W's x, y and scene z through H's origin).
 
-Contacts (docs/engines.md): only the scene's body pairs collide, one ``<pair>``
-per table slab and one for the hand, each with the scene's mu (so MuJoCo's
+Contacts (docs/engines.md): only the scene's body pairs collide, ``<pair>``s of each
+table slab and the palm with the object's corner spheres, of the palm's corner
+spheres or the fingertip with the object's box, each with the scene's mu (so MuJoCo's
 max-rule of combining geom frictions never applies), ``condim`` 3 (planar
 sliding friction; 1 for mu = 0), elliptic friction cones, stiff contacts
 (``SOLREF``, ``SOLIMP``), stiff sticking friction (``IMPRATIO``) and the noslip
 solver (``NOSLIP_ITERATIONS``), which remove the slow creep of soft sticking
-contacts; ``SUBSTEPS`` MuJoCo steps per simulation step.
+contacts; ``SUBSTEPS`` MuJoCo steps per simulation step. A table corner that slides
+is a frictionless contact with its Coulomb friction ``mu N`` applied as a force
+(``EXPLICIT_SLIDING_SPEED``): MuJoCo's friction cone would lift a sliding box off
+its table.
 """
 
 from __future__ import annotations
@@ -45,6 +50,7 @@ if TYPE_CHECKING:  # sgenv.sim imports this module
 
 __all__ = [
     "CORNER_RADIUS",
+    "EXPLICIT_SLIDING_SPEED",
     "HAND_INERTIA",
     "HAND_MASS",
     "IMPRATIO",
@@ -77,11 +83,33 @@ SOLIMP = (0.8, 0.8, 0.001, 0.5, 2.0)
 NOSLIP_ITERATIONS = 20
 
 # Reference of the friction dimensions (solreffriction; None: as SOLREF). A softer one
-# damps the rocking of sliding boxes (docs/engines.md) but makes friction weaker than
-# mu N: measured with a block coasting under a push of exactly mu m g (0.2 kg, mu 0.3),
-# (0.02, 1) gives 0.93 mu N at 0.05 and 0.3 m/s and (0.005, 1) 0.98 mu N at 0.01 m/s,
-# also when it is applied only to contacts that slide; so it is not used.
+# lessens the lift of sliding contacts (EXPLICIT_SLIDING_SPEED) but makes friction
+# viscous, weaker than mu N: MuJoCo's friction asks a deceleration b v_t of a slip, b
+# the reference's damping, and a soft b asks less than mu N gives. Measured on
+# step-crawl's block (docs/engines.md): with (0.5, 1) a block set sliding at 0.3 m/s
+# slides 2.1x the Coulomb stopping distance and still moves at 0.14 m/s after 1.5x the
+# Coulomb stopping time; with (0.02, 1) the box still hops. So it is not used.
 SOLREF_FRICTION: tuple[float, float] | None = None
+
+# Sliding table contacts get their Coulomb friction as an explicit force (a stick-slip
+# split: the constraint sticks, Coulomb's law slides; docs/engines.md "Sliding
+# friction"): a table corner whose slip at the start of a step is faster than this
+# (m/s) and than one step of its own friction would stop (mu N h w_t) is a
+# frictionless contact (condim 1) for that step, and mu N of its normal force of the
+# step before acts at it against the slip. Every other contact keeps MuJoCo's friction
+# cone, which sticks. Why: MuJoCo's convex elliptic cone ties a sliding contact's
+# normal residual to mu times its friction residual b v_t, which lifts a sliding box
+# off its table (its corners hop: agreement 0 in finger-slide); a frictionless normal
+# constraint has no such term. 1 mm/s is half of SLIDING_SPEED_TOLERANCE, and there the
+# cone's lift mu b v_t is 0.4 m/s^2, far below a corner's support; a slip a step of
+# friction stops keeps the cone too (a sticking pivot stays a constraint), where the
+# lift mu b v_t < mu^2 (b h) N w_t is at most mu^2 b h (0.11 at the bundled mu 0.3) of
+# the support.
+EXPLICIT_SLIDING_SPEED = 1e-3
+
+# A corner sphere farther than this above its table (m) cannot touch it within a step
+# (1 mm in 1 ms is 1 m/s, 10x the bundled speeds): its slip is not looked at.
+_NEAR_TABLE = 1e-3
 
 # Ratio of frictional to normal impedance (MuJoCo's default 1). 30 makes a sticking
 # contact's friction 30x stiffer in the main solver: with impratio 1 (or 10) cube-flip's
@@ -100,10 +128,10 @@ IMPRATIO = 30.0
 # box (their outside at its faces), so the box keeps its size.
 CORNER_RADIUS = 1e-3
 
-# MuJoCo steps per simulation step (each SimConfig.time_step / SUBSTEPS). 4 cut the
-# rocking of a box sliding at 0.3 m/s from 1.6 to 0.3 rad/s rms (friction stays mu N)
-# but do not make finger-slide or step-crawl agree (docs/engines.md) and slow the
-# env-only pivot-slide episode from 45x to 28x real time; so 1.
+# MuJoCo steps per simulation step (each SimConfig.time_step / SUBSTEPS). Without the
+# explicit sliding friction 4 cut the rocking of a box sliding at 0.3 m/s from 1.6 to
+# 0.3 rad/s rms but did not make finger-slide or step-crawl agree (docs/engines.md),
+# and they slow the env-only pivot-slide episode from 45x to 28x real time; so 1.
 SUBSTEPS = 1
 
 # The hand's simulated mass (kg) and rotational inertia (kg m^2) seen by the contact
@@ -159,12 +187,23 @@ def mjcf(spec: WorldSpec, config: SimConfig) -> str:
         for k, t in enumerate(spec.tables)
     )
     hand = spec.hand
+    r = CORNER_RADIUS
     if hand.kind == "palm":
+        hx, hz = hand.half_extents
         hand_geom = (
             f'<geom name="hand" type="box" {off} '
-            f'size="{_f((hand.half_extents[0], depth / 2, hand.half_extents[1]))}" '
+            f'size="{_f((hx, depth / 2, hz))}" '
             f'pos="{_f((hand.center[0], 0.0, hand.center[1]))}" quat="{_quat(hand.angle)}"/>'
         )
+        # a sphere inside each of the palm's corners: its edges against the object's faces
+        ca, sa = math.cos(hand.angle), math.sin(hand.angle)
+        for i, (sx, sz) in enumerate(((1, -1), (-1, -1), (-1, 1), (1, 1))):
+            lx, lz = sx * (hx - r), sz * (hz - r)
+            px, pz = hand.center[0] + ca * lx - sa * lz, hand.center[1] + sa * lx + ca * lz
+            hand_geom += (
+                f'<geom name="hand_c{i}" type="sphere" {off} size="{r!r}" '
+                f'pos="{_f((px, 0.0, pz))}"/>'
+            )
     else:
         hand_geom = (
             f'<geom name="hand" type="sphere" {off} size="{_f((hand.half_extents[0],))}" '
@@ -172,7 +211,6 @@ def mjcf(spec: WorldSpec, config: SimConfig) -> str:
         )
     inertia = (m * (depth**2 + h * h) / 12.0, spec.object_inertia, m * (w * w + depth**2) / 12.0)
 
-    r = CORNER_RADIUS
     corner_geoms = "".join(
         f'<geom name="object_c{i}" type="sphere" {off} size="{r!r}" '
         f'pos="{_f((sx * (w / 2 - r), 0.0, sz * (h / 2 - r)))}"/>'
@@ -184,7 +222,7 @@ def mjcf(spec: WorldSpec, config: SimConfig) -> str:
         """The scene's mu on ``geom`` against the object's corners (or the box)."""
         condim = 3 if mu > 0.0 else 1
         return "".join(
-            f'<pair geom1="{geom}" geom2="{obj}" condim="{condim}" '
+            f'<pair name="{geom}_{obj}" geom1="{geom}" geom2="{obj}" condim="{condim}" '
             f'friction="{_f((mu, mu))} {_PAIR_SPIN_ROLL}" solref="{solref}" solimp="{solimp}"'
             f"{solreffriction}/>"
             for obj in ([f"object_c{i}" for i in range(4)] if corners else ["object"])
@@ -192,6 +230,8 @@ def mjcf(spec: WorldSpec, config: SimConfig) -> str:
 
     pairs = "".join(pair(f"table{k}", t.friction, True) for k, t in enumerate(spec.tables))
     pairs += pair("hand", hand.friction, hand.kind == "palm")  # a palm meets corners
+    if hand.kind == "palm":  # and the palm's corners the box
+        pairs += "".join(pair(f"hand_c{i}", hand.friction, False) for i in range(4))
     return (
         '<mujoco model="sharedgrasp">'
         '<compiler angle="radian" autolimits="true"/>'
@@ -236,7 +276,10 @@ class MujocoWorld:
             mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"table{k}"): k
             for k in range(len(spec.tables))
         }
-        self._other_of[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "hand")] = HAND
+        hand_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "hand")
+        for g in range(model.ngeom):  # the palm or fingertip and the palm's corner spheres
+            if model.geom_bodyid[g] == hand_body:
+                self._other_of[g] = HAND
         # the robot's hand (Newton's law of the wrist sensor), as PyBullet's
         self._hand_mass = config.hand_mass
         self._hand_inertia = config.hand_mass * 0.02**2 / 2
@@ -250,7 +293,45 @@ class MujocoWorld:
         self._hand_v = self._qvel[_HAND : _HAND + 3]
         self._hand_f = self._qfrc[_HAND : _HAND + 3]
         self._mj_step = mujoco.mj_step
-        self._pushed = False
+        # the table-corner pairs with friction (condim 3), whose sliding friction is
+        # explicit (EXPLICIT_SLIDING_SPEED): (table geom, corner geom) -> pair id, and per
+        # pair (pair id, mu, the corner sphere's centre in the object's frame, the
+        # table's normal into the object). A plane is always a contact's geom1.
+        self._table_pairs: dict[tuple[int, int], int] = {}
+        self._corners: list[tuple[int, int, float, float, float, float, float, float, float, float]]
+        self._corners = []
+        h = config.time_step / SUBSTEPS
+        for k in range(model.npair):
+            g1, g2 = int(model.pair_geom1[k]), int(model.pair_geom2[k])
+            table = self._other_of.get(g1)
+            if table is None or table == HAND or g2 not in self._object_geoms:
+                continue
+            if model.pair_dim[k] != 3:  # mu = 0: no friction to make explicit
+                continue
+            self._table_pairs[(g1, g2)] = k
+            local = model.geom_pos[g2]  # MuJoCo (x, 0, z) = scene (x, y)
+            t = spec.tables[table]
+            nx, ny = t.normal
+            mu = float(model.pair_friction[k][0])
+            # j, pair, mu, the centre in the object's frame, the normal, the centre's
+            # height p.n above which it cannot touch, mu h / m and mu h / I (the slip
+            # a step of friction mu N stops is N (mu h / m + arm^2 mu h / I))
+            near = t.point[0] * nx + t.point[1] * ny + CORNER_RADIUS + _NEAR_TABLE
+            w_m, w_i = mu * h / spec.object_mass, mu * h / spec.object_inertia
+            corner = (len(self._corners), k, mu, float(local[0]), float(local[2]), nx, ny)
+            self._corners.append((*corner, near, w_m, w_i))
+        self._table_pair_keys = {
+            g1 * model.ngeom + g2: k for (g1, g2), k in self._table_pairs.items()
+        }
+        self._corner_pairs = [corner[1] for corner in self._corners]
+        self._pair_dim = model.pair_dim
+        self._dims = [3] * len(self._corners)  # pair_dim of the corners, as Python ints
+        # the farthest point of a corner sphere from the object's centre (m)
+        self._reach = math.hypot(*spec.object_size) / 2.0
+        # explicit friction of the last step per pair: (fx, fy) on the object, W
+        self._explicit: dict[int, tuple[float, float]] = {}
+        self._push = (0.0, 0.0, 0.0)
+        self._wrench = (0.0,) * 6  # xfrc_applied of the object
         self._target: tuple[float, ...] = (0.0,) * 6
         self._rate = (0.0, 0.0, 0.0)
         self._last_rate = (0.0, 0.0, 0.0)
@@ -262,7 +343,12 @@ class MujocoWorld:
         q[_OBJECT : _OBJECT + 3] = [float(v) for v in object_pose]
         q[_HAND : _HAND + 3] = list(self.spec.hand_start)
         mujoco.mj_forward(self.model, self.data)
-        self._pushed = False
+        self._push = (0.0, 0.0, 0.0)
+        self._wrench = (0.0,) * 6
+        for pair in self._corner_pairs:
+            self._pair_dim[pair] = 3
+        self._dims = [3] * len(self._corners)
+        self._explicit = {}
         self.command_hand(self.spec.hand_start, (0.0, 0.0, 0.0))
         self._rate = self._last_rate = (0.0, 0.0, 0.0)
 
@@ -273,8 +359,85 @@ class MujocoWorld:
 
     def push_object(self, fx: float, fy: float, tau: float) -> None:
         """``xfrc_applied`` at the object's centre for the next step (scene z = MuJoCo -y)."""
-        self._xfrc[self._object_body] = (fx, 0.0, fy, 0.0, -tau, 0.0)
-        self._pushed = True
+        self._push = (fx, fy, tau)
+
+    def _sliding_friction(self) -> tuple[float, float, float]:
+        """Explicit Coulomb friction of the table corners that slide (``EXPLICIT_SLIDING_SPEED``).
+
+        A table corner near its table (``_NEAR_TABLE``) whose contact point (the point
+        of its sphere nearest the table) slips faster than the speed and than a step
+        of its own friction would stop it (``mu N h w_t``, ``w_t`` the object's inverse
+        mass at the point along the tangent) is frictionless (condim 1) in the next
+        step and, if it touched the table in the last step with normal force ``N``, gets
+        ``-mu N sign(v_t) t`` there. The others get MuJoCo's friction cone -- also a
+        corner whose slip reversed under the last step's explicit friction, so that a
+        stop ends in sticking. Returns the wrench of the explicit forces at the
+        object's centre (W axes). Plain floats: this runs every step.
+        """
+        ovx, ovy, ow = self._qvel.tolist()[:3]
+        dims, previous = self._dims, self._explicit
+        if abs(ovx) + abs(ovy) + abs(ow) * self._reach <= EXPLICIT_SLIDING_SPEED:
+            if previous or 1 in dims:  # no point of the object slips: all cones
+                self._explicit = {}
+                for j, pair in enumerate(self._corner_pairs):
+                    dims[j] = 3
+                    self._pair_dim[pair] = 3
+            return 0.0, 0.0, 0.0
+        ox, oy, oa = self._qpos.tolist()[:3]
+        c, s = math.cos(oa), math.sin(oa)
+        normal_force: dict[int, float] | None = None  # of the last step's contacts, by pair
+        explicit: dict[int, tuple[float, float]] = {}
+        fx_sum = fy_sum = tau_sum = 0.0
+        for j, pair, mu, lx, ly, nx, ny, pn, w_m, w_i in self._corners:
+            ux, uy = c * lx - s * ly, s * lx + c * ly  # the sphere's centre from the object's
+            if (ox + ux) * nx + (oy + uy) * ny > pn:
+                continue  # too far to touch the table this step (its condim does not matter)
+            rx, ry = ux - CORNER_RADIUS * nx, uy - CORNER_RADIUS * ny  # the contact point
+            slip = (ovy + ow * rx) * nx - (ovx - ow * ry) * ny  # along t = (-ny, nx)
+            sliding = slip > EXPLICIT_SLIDING_SPEED or slip < -EXPLICIT_SLIDING_SPEED
+            fn = 0.0
+            if sliding:
+                if normal_force is None:
+                    normal_force = self._table_normal_forces()
+                fn = normal_force.get(pair, 0.0)
+                arm = ry * ny + rx * nx  # r x t
+                stop = fn * (w_m + arm * arm * w_i)  # a step of mu N: mu h (1/m + arm^2/I) N
+                if -stop <= slip <= stop:
+                    sliding = False  # a step of friction stops it: the cone's
+                else:
+                    last = previous.get(pair)
+                    if last is not None and (nx * last[1] - ny * last[0]) * slip > 0.0:
+                        sliding = False  # it reversed under the last step's friction: a stop
+            dim = 1 if sliding else 3
+            if dims[j] != dim:
+                dims[j] = dim
+                self._pair_dim[pair] = dim
+            if not sliding or fn <= 0.0:
+                continue
+            f = -mu * fn if slip > 0.0 else mu * fn
+            fx, fy = -f * ny, f * nx
+            explicit[pair] = (fx, fy)
+            fx_sum += fx
+            fy_sum += fy
+            tau_sum += rx * fy - ry * fx
+        self._explicit = explicit
+        return fx_sum, fy_sum, tau_sum
+
+    def _table_normal_forces(self) -> dict[int, float]:
+        """The normal force of each table-corner pair's contact of the last step."""
+        d = self.data
+        if not d.ncon:
+            return {}
+        con, keys, efc = d.contact, self._table_pair_keys, d.efc_force
+        n = self.model.ngeom
+        out: dict[int, float] = {}
+        for g1, g2, adr in zip(
+            con.geom1.tolist(), con.geom2.tolist(), con.efc_address.tolist(), strict=True
+        ):
+            pair = keys.get(g1 * n + g2)
+            if pair is not None and adr >= 0:
+                out[pair] = efc.item(adr)
+        return out
 
     def step(self) -> None:
         """Set the hand's joint velocities from its reference, then ``SUBSTEPS`` x ``mj_step``."""
@@ -284,13 +447,18 @@ class MujocoWorld:
         r0, r1, r2 = rate = (vx + k * (px - hx), vy + k * (py - hy), w + k * (pa - ha))
         self._last_rate, self._rate = self._rate, rate
         hand_v, model, data = self._hand_v, self.model, self.data
+        push_x, push_y, push_tau = self._push
+        body, xfrc = self._object_body, self._xfrc
         for _ in range(SUBSTEPS):
             # item by item: half the cost of a slice assignment from a tuple
             hand_v[0], hand_v[1], hand_v[2] = r0, r1, r2
+            fx, fy, tau = self._sliding_friction() if self._corners else (0.0, 0.0, 0.0)
+            # the push and the explicit friction, at the object's centre (scene z = -y)
+            wrench = (push_x + fx, 0.0, push_y + fy, 0.0, -(push_tau + tau), 0.0)
+            if wrench != self._wrench:
+                xfrc[body] = self._wrench = wrench
             self._mj_step(model, data)
-        if self._pushed:
-            self._xfrc[self._object_body] = 0.0
-            self._pushed = False
+        self._push = (0.0, 0.0, 0.0)
 
     def joint_states(self) -> tuple[float, ...]:
         """Hand and object joint positions and velocities (plain floats)."""
@@ -320,6 +488,7 @@ class MujocoWorld:
         dist, adr, dim = con.dist.tolist(), con.efc_address.tolist(), con.dim.tolist()
         efc = d.efc_force
         objs, other_of = self._object_geoms, self._other_of
+        explicit, pairs = self._explicit, self._table_pairs
         out: list[RawContact] = []
         for i in range(len(geom1)):
             if adr[i] < 0:  # not a constraint of this step
@@ -343,6 +512,10 @@ class MujocoWorld:
                 f1, f2 = float(efc[a + 1]), float(efc[a + 2])
                 fx = f1 * fr[3] + f2 * fr[6]
                 fy = f1 * fr[5] + f2 * fr[8]
+            elif explicit:  # a sliding table corner (geom2, sign 1): its explicit friction
+                pair = pairs.get((geom1[i], geom2[i]))
+                if pair is not None and pair in explicit:
+                    fx, fy = explicit[pair]
             p = pos[i]
             out.append(
                 (

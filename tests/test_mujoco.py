@@ -12,9 +12,12 @@ import pytest
 from planner_service.core.errors import SettingsError
 from planner_service.core.local import LocalPlanner
 from planner_service.core.scene import load_scene
+from sgenv.control import DEFAULT_CONTROL_PERIOD
 from sgenv.env import SharedGraspEnv
 from sgenv.loop import run_episode
+from sgenv.mujoco_sim import CORNER_RADIUS
 from sgenv.sim import SharedGraspSim, SimBuildError, SimConfig, SimDisturbance
+from sgenv.tasks import task_names
 
 MUJOCO = SimConfig(engine="mujoco")
 G = 9.81  # m/s^2, SimConfig's default gravity
@@ -26,6 +29,10 @@ FORCE_RTOL = 1e-2
 STICK_TOLERANCE = 1e-4
 # A sliding contact's friction force must be mu N within this (the issue's number).
 FRICTION_RTOL = 2e-2
+# A sliding block's stopping distance (relative): the last step, where the stop falls
+# between two steps, moves it by less than a h^2 (3e-6 m), 0.7 % of the 0.4 mm stop at
+# 0.05 m/s.
+STOP_RTOL = 1e-2
 MIN_AGREEMENT = 0.95  # as tests/test_tasks.py: the bundled tasks' planned = realized share
 
 
@@ -82,26 +89,74 @@ def test_a_push_below_mu_m_g_sticks_and_above_slides(ratio):
         assert dx == pytest.approx(0.5 * a * seconds**2, rel=2e-2)
 
 
+def _lift_finger(sim: SharedGraspSim) -> None:
+    for _ in range(100):  # 1 cm at 0.1 m/s
+        sim.step([0.0, 0.1, 0.0])
+
+
 @pytest.mark.parametrize("speed", [0.05, 0.3])
 def test_a_block_coasting_under_a_push_of_mu_m_g_keeps_its_speed(speed):
     """step-crawl's block (finger lifted) set sliding at ``speed`` and pushed with exactly
     mu m g: Coulomb friction mu N balances the push, so x(t) = x0 + v t. The friction the
-    displacement implies, f = mu m g - 2 m (dx - v T) / T^2, is mu m g within 2 %."""
+    displacement implies, f = mu m g - 2 m (dx - v T) / T^2, is mu m g within 2 %.
+
+    Both corners stay on the table and slide in every control period (the realized
+    mode of a box sliding flat, which the planner plans), each reads friction mu N,
+    and the friction couple loads the leading corner more: the moments about the
+    centre, a (N_lead - N_trail) = mu (N_lead + N_trail) h / 2 with a = w/2 - r the
+    corner spheres' lever (CORNER_RADIUS r), give N_lead,trail = m g (1 +- mu h / (2 a)) / 2.
+    """
     scene = load_scene("step-crawl")
     mu, m = scene.environment[0].friction, scene.object.mass
+    w, h = scene.object.size
+    lever = w / 2 - CORNER_RADIUS
     seconds = 0.3
     with SharedGraspSim(scene, MUJOCO) as sim:
-        for _ in range(100):  # lift the finger 1 cm
-            sim.step([0.0, 0.1, 0.0])
+        _lift_finger(sim)
         world = sim.world
         x0 = sim.state().object_pose[0]
         world.data.qvel[0] = speed  # the object's x joint (engine-specific: a MuJoCo test)
-        for _ in range(int(round(seconds / sim.time_step))):
+        period = int(round(DEFAULT_CONTROL_PERIOD / sim.time_step))  # a control period's steps
+        for k in range(int(round(seconds / sim.time_step))):
             world.push_object(mu * m * G, 0.0, 0.0)
             sim.step([0.0, 0.0, 0.0])
-        dx = sim.state().object_pose[0] - x0
+            if k % period == period - 1:
+                lead, trail = sim.state().contacts[:2]  # x = +w/2 leads (moving +x)
+                assert lead.mode in "lr" and trail.mode in "lr", (k, lead.mode, trail.mode)
+                for c in (lead, trail):
+                    assert abs(c.tangential_force) == pytest.approx(
+                        mu * c.normal_force, rel=FRICTION_RTOL
+                    )
+        st = sim.state()
+        dx = st.object_pose[0] - x0
     friction = mu * m * G - 2.0 * m * (dx - speed * seconds) / seconds**2
     assert friction == pytest.approx(mu * m * G, rel=FRICTION_RTOL)
+    lead, trail = st.contacts[:2]
+    tilt = mu * h / (2 * lever)
+    assert lead.normal_force == pytest.approx(m * G * (1 + tilt) / 2, rel=FORCE_RTOL)
+    assert trail.normal_force == pytest.approx(m * G * (1 - tilt) / 2, rel=FORCE_RTOL)
+
+
+@pytest.mark.parametrize("speed", [0.05, 0.3])
+def test_a_sliding_block_stops_after_v2_over_2_mu_g_and_sticks(speed):
+    """step-crawl's block (finger lifted) set sliding at ``speed`` with no push: Coulomb
+    friction decelerates it at a = mu g, so it stops at t = v / a (17 ms, 0.10 s) after
+    v^2 / (2 a) less the semi-implicit Euler integrator's v h / 2 (x advances by h times
+    the new speed each step: h sum_k (v - k a h) = v^2 / (2 a) - v h / 2), and sticks."""
+    scene = load_scene("step-crawl")
+    a = scene.environment[0].friction * G
+    with SharedGraspSim(scene, MUJOCO) as sim:
+        _lift_finger(sim)
+        x0 = sim.state().object_pose[0]
+        sim.world.data.qvel[0] = speed
+        _settle(sim, 1.5 * speed / a)
+        x1 = sim.state().object_pose[0]
+        _settle(sim, 0.1)
+        st = sim.state()
+    stop = speed**2 / (2 * a) - speed * sim.time_step / 2
+    assert x1 - x0 == pytest.approx(stop, rel=STOP_RTOL)
+    assert abs(st.object_pose[0] - x1) < STICK_TOLERANCE
+    assert st.mode[:2] == "ff"
 
 
 def test_each_pair_has_the_scene_friction_whatever_the_geoms():
@@ -149,6 +204,24 @@ def test_the_wrist_reads_the_press_and_its_bias():
     assert st.hand_wrench[0] - bias[0] == pytest.approx(0.0, abs=0.05)
 
 
+def test_a_narrow_palm_presses_with_both_ends():
+    """cube-palm-narrow's 3 cm palm lies flat on the cube's top face, its right end at
+    x = +9 mm mid-face (no corner of the cube there): pressed down, both ends carry
+    load, and the table carries the palm's force plus m g."""
+    scene = load_scene("cube-palm-narrow")
+    with SharedGraspSim(scene, MUJOCO) as sim:
+        for _ in range(20):
+            sim.step([0.0, -0.005, 0.0])
+        _settle(sim, 0.05)
+        st = sim.state()
+    assert st.mode == "ffff"  # every contact carries more than CONTACT_FORCE_TOLERANCE
+    table = sum(c.normal_force for c in st.contacts[:2])
+    palm = sum(c.normal_force for c in st.contacts[2:])
+    assert palm > 1.0
+    assert table == pytest.approx(palm + scene.object.mass * G, rel=FORCE_RTOL)
+    assert st.unmodeled_force == 0.0
+
+
 def test_engine_errors_name_the_field():
     with pytest.raises(SettingsError, match="engine"):
         SimConfig(engine="ode")  # type: ignore[arg-type]
@@ -176,12 +249,9 @@ def planner():
     return LocalPlanner()
 
 
-# finger-slide and step-crawl are not here: on MuJoCo they reach their goal but their
-# planned sliding contacts are realized as separating in most periods (agreement 0.00
-# and 0.08), because a box sliding in MuJoCo rocks (docs/engines.md, "Status").
 @pytest.mark.slow
 @pytest.mark.parametrize("engine", ["pybullet", "mujoco"])
-@pytest.mark.parametrize("task", ["pivot-slide", "finger-pivot", "cube-flip"])
+@pytest.mark.parametrize("task", task_names())  # every bundled task
 def test_bundled_tasks_succeed_and_agree_on_both_engines(planner, task, engine):
     env = SharedGraspEnv(task=task, sim_config=SimConfig(engine=engine))
     assert env.sim.engine == engine
