@@ -29,7 +29,7 @@ import sys
 import time
 from typing import Literal, cast
 
-from sgenv.env import SharedGraspEnv, action_from_hfvc
+from sgenv.env import SharedGraspEnv
 from sgenv.loop import PlannerInTheLoop, open_planner, run_episode
 from sgenv.physics import ENGINES
 from sgenv.sim import SimConfig
@@ -45,18 +45,18 @@ def _episode(
     task: str, planner, engine: Engine = "pybullet"
 ) -> tuple[float, float, int, list[float], list]:
     env = SharedGraspEnv(get_task(task).scene, task, sim_config=SimConfig(engine=engine))
+    # The actions the loop sent, for the env-only replay: the plans' HFVCs and, in a
+    # period without a plan, the loop's hold or safe stop.
     actions: list = []
+    env_step = env.step
 
-    class Recorder(PlannerInTheLoop):
-        def step(self, action=None):
-            out = super().step(action)
-            reply = out[4]["reply"]
-            best = reply.best if reply is not None else None
-            actions.append(best["hfvc"] if best else None)
-            return out
+    def recording_step(action):
+        actions.append(action)
+        return env_step(action)
 
+    env.step = recording_step  # type: ignore[method-assign]
     t0 = time.perf_counter()
-    loop = Recorder(env, planner)
+    loop = PlannerInTheLoop(env, planner)
     loop.reset(seed=0)
     plan_ms = []
     while True:
@@ -75,8 +75,8 @@ def _env_only(task: str, actions: list, engine: Engine = "pybullet") -> tuple[fl
     env = SharedGraspEnv(get_task(task).scene, task, sim_config=SimConfig(engine=engine))
     t0 = time.perf_counter()
     env.reset(seed=0)
-    for hfvc in actions:
-        env.step(action_from_hfvc(hfvc))
+    for action in actions:
+        env.step(action)
     wall = time.perf_counter() - t0
     sim_time, steps = env.state.time, env.steps
     env.close()
