@@ -32,7 +32,8 @@ solver (``NOSLIP_ITERATIONS``), which remove the slow creep of soft sticking
 contacts; ``SUBSTEPS`` MuJoCo steps per simulation step. A table corner that slides
 is a frictionless contact with its Coulomb friction ``mu N`` applied as a force
 (``EXPLICIT_SLIDING_SPEED``): MuJoCo's friction cone would lift a sliding box off
-its table.
+its table. A contact sensor per table-corner pair puts its normal force ``N`` in
+``sensordata`` (read once per step, no per-contact Python).
 """
 
 from __future__ import annotations
@@ -148,6 +149,11 @@ _PAIR_SPIN_ROLL = "0 0 0"
 # qpos / qvel addresses: the object's three joints first, then the hand's
 _OBJECT, _HAND = 0, 3
 
+# a table corner of MujocoWorld._sliding_friction: index, pair id, mu, the sphere's
+# centre in the object's frame (2), the table's normal (2), the contact point's offset
+# from the centre (2), the height bound, mu h / m, mu h / I, its sensordata address
+_Corner = tuple[int, int, float, float, float, float, float, float, float, float, float, float, int]
+
 
 def _f(values: Sequence[float]) -> str:
     return " ".join(repr(float(v)) for v in values)
@@ -232,6 +238,17 @@ def mjcf(spec: WorldSpec, config: SimConfig) -> str:
     pairs += pair("hand", hand.friction, hand.kind == "palm")  # a palm meets corners
     if hand.kind == "palm":  # and the palm's corners the box
         pairs += "".join(pair(f"hand_c{i}", hand.friction, False) for i in range(4))
+    # the contact force of each table-corner pair with friction, the normal force its
+    # explicit sliding friction needs (MujocoWorld._sliding_friction): a sensor reads it
+    # into sensordata in C (mj_contactForce: efc_force as is, the cone being elliptic),
+    # cheaper than looking the contact up from Python; sensors do not act on the physics
+    sensors = "".join(
+        f'<contact name="table{k}_object_c{i}" geom1="table{k}" geom2="object_c{i}" '
+        'num="1" data="force"/>'
+        for k, t in enumerate(spec.tables)
+        if t.friction > 0.0
+        for i in range(4)
+    )
     return (
         '<mujoco model="sharedgrasp">'
         '<compiler angle="radian" autolimits="true"/>'
@@ -246,7 +263,8 @@ def mjcf(spec: WorldSpec, config: SimConfig) -> str:
         f'<body name="hand" gravcomp="1">{_planar_joints("hand")}'
         f'<inertial pos="0 0 0" mass="{HAND_MASS!r}" diaginertia="{_f((HAND_INERTIA,) * 3)}"/>'
         f"{hand_geom}</body>"
-        f"</worldbody><contact>{pairs}</contact></mujoco>"
+        f"</worldbody><contact>{pairs}</contact>"
+        f"{f'<sensor>{sensors}</sensor>' if sensors else ''}</mujoco>"
     )
 
 
@@ -292,14 +310,17 @@ class MujocoWorld:
         self._hand_q = self._qpos[_HAND : _HAND + 3]
         self._hand_v = self._qvel[_HAND : _HAND + 3]
         self._hand_f = self._qfrc[_HAND : _HAND + 3]
+        self._object_q = self._qpos[_OBJECT : _OBJECT + 3]
+        self._object_v = self._qvel[_OBJECT : _OBJECT + 3]
+        self._object_xfrc = self._xfrc[self._object_body]  # its row (fx, fy, fz, tx, ty, tz)
+        self._sensed = self.data.sensordata  # the table corners' contact forces (mjcf)
         self._mj_step = mujoco.mj_step
         # the table-corner pairs with friction (condim 3), whose sliding friction is
-        # explicit (EXPLICIT_SLIDING_SPEED): (table geom, corner geom) -> pair id, and per
-        # pair (pair id, mu, the corner sphere's centre in the object's frame, the
-        # table's normal into the object). A plane is always a contact's geom1.
+        # explicit (EXPLICIT_SLIDING_SPEED): (table geom, corner geom) -> corner index j,
+        # and per corner (j, pair id, mu, the sphere's centre in the object's frame, the
+        # table's normal into the object, ...). A plane is always a contact's geom1.
         self._table_pairs: dict[tuple[int, int], int] = {}
-        self._corners: list[tuple[int, int, float, float, float, float, float, float, float, float]]
-        self._corners = []
+        self._corners: list[_Corner] = []
         h = config.time_step / SUBSTEPS
         for k in range(model.npair):
             g1, g2 = int(model.pair_geom1[k]), int(model.pair_geom2[k])
@@ -308,30 +329,34 @@ class MujocoWorld:
                 continue
             if model.pair_dim[k] != 3:  # mu = 0: no friction to make explicit
                 continue
-            self._table_pairs[(g1, g2)] = k
+            name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_PAIR, k)
+            sensor = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, name)
+            assert sensor >= 0, name  # mjcf writes one per table-corner pair with friction
+            self._table_pairs[(g1, g2)] = len(self._corners)
             local = model.geom_pos[g2]  # MuJoCo (x, 0, z) = scene (x, y)
             t = spec.tables[table]
             nx, ny = t.normal
             mu = float(model.pair_friction[k][0])
-            # j, pair, mu, the centre in the object's frame, the normal, the centre's
-            # height p.n above which it cannot touch, mu h / m and mu h / I (the slip
-            # a step of friction mu N stops is N (mu h / m + arm^2 mu h / I))
+            # j, pair, mu, the centre in the object's frame, the normal, the contact
+            # point from the centre (CORNER_RADIUS along -n), the centre's height p.n
+            # above which it cannot touch, mu h / m and mu h / I (the slip a step of
+            # friction mu N stops is N (mu h / m + arm^2 mu h / I)), and the sensordata
+            # address of its normal force (the contact frame's first axis)
             near = t.point[0] * nx + t.point[1] * ny + CORNER_RADIUS + _NEAR_TABLE
             w_m, w_i = mu * h / spec.object_mass, mu * h / spec.object_inertia
             corner = (len(self._corners), k, mu, float(local[0]), float(local[2]), nx, ny)
-            self._corners.append((*corner, near, w_m, w_i))
-        self._table_pair_keys = {
-            g1 * model.ngeom + g2: k for (g1, g2), k in self._table_pairs.items()
-        }
+            offset = (CORNER_RADIUS * nx, CORNER_RADIUS * ny)
+            adr = int(model.sensor_adr[sensor])
+            self._corners.append((*corner, *offset, near, w_m, w_i, adr))
         self._corner_pairs = [corner[1] for corner in self._corners]
         self._pair_dim = model.pair_dim
         self._dims = [3] * len(self._corners)  # pair_dim of the corners, as Python ints
         # the farthest point of a corner sphere from the object's centre (m)
         self._reach = math.hypot(*spec.object_size) / 2.0
-        # explicit friction of the last step per pair: (fx, fy) on the object, W
+        # explicit friction of the last step per corner j: (fx, fy) on the object, W
         self._explicit: dict[int, tuple[float, float]] = {}
         self._push = (0.0, 0.0, 0.0)
-        self._wrench = (0.0,) * 6  # xfrc_applied of the object
+        self._wrench = (0.0, 0.0, 0.0)  # xfrc_applied of the object: fx, fz, ty (MuJoCo)
         self._target: tuple[float, ...] = (0.0,) * 6
         self._rate = (0.0, 0.0, 0.0)
         self._last_rate = (0.0, 0.0, 0.0)
@@ -344,7 +369,7 @@ class MujocoWorld:
         q[_HAND : _HAND + 3] = list(self.spec.hand_start)
         mujoco.mj_forward(self.model, self.data)
         self._push = (0.0, 0.0, 0.0)
-        self._wrench = (0.0,) * 6
+        self._wrench = (0.0, 0.0, 0.0)
         for pair in self._corner_pairs:
             self._pair_dim[pair] = 3
         self._dims = [3] * len(self._corners)
@@ -374,7 +399,7 @@ class MujocoWorld:
         stop ends in sticking. Returns the wrench of the explicit forces at the
         object's centre (W axes). Plain floats: this runs every step.
         """
-        ovx, ovy, ow = self._qvel.tolist()[:3]
+        ovx, ovy, ow = self._object_v.tolist()
         dims, previous = self._dims, self._explicit
         if abs(ovx) + abs(ovy) + abs(ow) * self._reach <= EXPLICIT_SLIDING_SPEED:
             if previous or 1 in dims:  # no point of the object slips: all cones
@@ -383,29 +408,31 @@ class MujocoWorld:
                     dims[j] = 3
                     self._pair_dim[pair] = 3
             return 0.0, 0.0, 0.0
-        ox, oy, oa = self._qpos.tolist()[:3]
+        ox, oy, oa = self._object_q.tolist()
         c, s = math.cos(oa), math.sin(oa)
-        normal_force: dict[int, float] | None = None  # of the last step's contacts, by pair
+        # the last step's contact forces (0 without a contact), read once when needed
+        sensed: list[float] | None = None
         explicit: dict[int, tuple[float, float]] = {}
         fx_sum = fy_sum = tau_sum = 0.0
-        for j, pair, mu, lx, ly, nx, ny, pn, w_m, w_i in self._corners:
+        speed = EXPLICIT_SLIDING_SPEED
+        for j, pair, mu, lx, ly, nx, ny, rnx, rny, pn, w_m, w_i, adr in self._corners:
             ux, uy = c * lx - s * ly, s * lx + c * ly  # the sphere's centre from the object's
             if (ox + ux) * nx + (oy + uy) * ny > pn:
                 continue  # too far to touch the table this step (its condim does not matter)
-            rx, ry = ux - CORNER_RADIUS * nx, uy - CORNER_RADIUS * ny  # the contact point
+            rx, ry = ux - rnx, uy - rny  # the contact point
             slip = (ovy + ow * rx) * nx - (ovx - ow * ry) * ny  # along t = (-ny, nx)
-            sliding = slip > EXPLICIT_SLIDING_SPEED or slip < -EXPLICIT_SLIDING_SPEED
+            sliding = slip > speed or slip < -speed
             fn = 0.0
             if sliding:
-                if normal_force is None:
-                    normal_force = self._table_normal_forces()
-                fn = normal_force.get(pair, 0.0)
+                if sensed is None:
+                    sensed = self._sensed.tolist()
+                fn = sensed[adr]
                 arm = ry * ny + rx * nx  # r x t
                 stop = fn * (w_m + arm * arm * w_i)  # a step of mu N: mu h (1/m + arm^2/I) N
                 if -stop <= slip <= stop:
                     sliding = False  # a step of friction stops it: the cone's
                 else:
-                    last = previous.get(pair)
+                    last = previous.get(j)
                     if last is not None and (nx * last[1] - ny * last[0]) * slip > 0.0:
                         sliding = False  # it reversed under the last step's friction: a stop
             dim = 1 if sliding else 3
@@ -416,28 +443,12 @@ class MujocoWorld:
                 continue
             f = -mu * fn if slip > 0.0 else mu * fn
             fx, fy = -f * ny, f * nx
-            explicit[pair] = (fx, fy)
+            explicit[j] = (fx, fy)
             fx_sum += fx
             fy_sum += fy
             tau_sum += rx * fy - ry * fx
         self._explicit = explicit
         return fx_sum, fy_sum, tau_sum
-
-    def _table_normal_forces(self) -> dict[int, float]:
-        """The normal force of each table-corner pair's contact of the last step."""
-        d = self.data
-        if not d.ncon:
-            return {}
-        con, keys, efc = d.contact, self._table_pair_keys, d.efc_force
-        n = self.model.ngeom
-        out: dict[int, float] = {}
-        for g1, g2, adr in zip(
-            con.geom1.tolist(), con.geom2.tolist(), con.efc_address.tolist(), strict=True
-        ):
-            pair = keys.get(g1 * n + g2)
-            if pair is not None and adr >= 0:
-                out[pair] = efc.item(adr)
-        return out
 
     def step(self) -> None:
         """Set the hand's joint velocities from its reference, then ``SUBSTEPS`` x ``mj_step``."""
@@ -448,15 +459,17 @@ class MujocoWorld:
         self._last_rate, self._rate = self._rate, rate
         hand_v, model, data = self._hand_v, self.model, self.data
         push_x, push_y, push_tau = self._push
-        body, xfrc = self._object_body, self._xfrc
+        row, corners = self._object_xfrc, self._corners
         for _ in range(SUBSTEPS):
             # item by item: half the cost of a slice assignment from a tuple
             hand_v[0], hand_v[1], hand_v[2] = r0, r1, r2
-            fx, fy, tau = self._sliding_friction() if self._corners else (0.0, 0.0, 0.0)
-            # the push and the explicit friction, at the object's centre (scene z = -y)
-            wrench = (push_x + fx, 0.0, push_y + fy, 0.0, -(push_tau + tau), 0.0)
+            fx, fy, tau = self._sliding_friction() if corners else (0.0, 0.0, 0.0)
+            # the push and the explicit friction, at the object's centre (scene z = -y);
+            # the row's other entries stay 0 (mj_resetData)
+            wrench = (push_x + fx, push_y + fy, -(push_tau + tau))
             if wrench != self._wrench:
-                xfrc[body] = self._wrench = wrench
+                self._wrench = wrench
+                row[0], row[2], row[4] = wrench
             self._mj_step(model, data)
         self._push = (0.0, 0.0, 0.0)
 
@@ -482,23 +495,23 @@ class MujocoWorld:
         d = self.data
         if not d.ncon:
             return []
+        # each field of all contacts in one binding call, efc_force as floats in one
         con = d.contact
-        geom1, geom2 = con.geom1.tolist(), con.geom2.tolist()
-        pos, frame = con.pos.tolist(), con.frame.tolist()
+        geoms, pos, frame = con.geom.tolist(), con.pos.tolist(), con.frame.tolist()
         dist, adr, dim = con.dist.tolist(), con.efc_address.tolist(), con.dim.tolist()
-        efc = d.efc_force
+        efc = d.efc_force.tolist()
         objs, other_of = self._object_geoms, self._other_of
         explicit, pairs = self._explicit, self._table_pairs
         out: list[RawContact] = []
-        for i in range(len(geom1)):
+        for i, (g1, g2) in enumerate(geoms):
             if adr[i] < 0:  # not a constraint of this step
                 continue
             # the contact frame's first axis points from geom1 to geom2 and its force
             # (normal, tangent 1, tangent 2) acts on geom2
-            if geom2[i] in objs:
-                other, sign = geom1[i], 1.0
-            elif geom1[i] in objs:
-                other, sign = geom2[i], -1.0
+            if g2 in objs:
+                other, sign = g1, 1.0
+            elif g1 in objs:
+                other, sign = g2, -1.0
             else:
                 continue
             key = other_of.get(other)
@@ -506,16 +519,16 @@ class MujocoWorld:
                 continue
             a = adr[i]
             fr = frame[i]
-            fn = float(efc[a])
+            fn = efc[a]
             fx = fy = 0.0
             if dim[i] >= 3:
-                f1, f2 = float(efc[a + 1]), float(efc[a + 2])
+                f1, f2 = efc[a + 1], efc[a + 2]
                 fx = f1 * fr[3] + f2 * fr[6]
                 fy = f1 * fr[5] + f2 * fr[8]
             elif explicit:  # a sliding table corner (geom2, sign 1): its explicit friction
-                pair = pairs.get((geom1[i], geom2[i]))
-                if pair is not None and pair in explicit:
-                    fx, fy = explicit[pair]
+                j = pairs.get((g1, g2))
+                if j is not None and j in explicit:
+                    fx, fy = explicit[j]
             p = pos[i]
             out.append(
                 (

@@ -159,6 +159,39 @@ def test_a_sliding_block_stops_after_v2_over_2_mu_g_and_sticks(speed):
     assert st.mode[:2] == "ff"
 
 
+def test_the_corner_sensors_read_the_normal_force_of_their_contacts():
+    """The explicit sliding friction takes a table corner's normal force from a contact
+    sensor (sensordata); at every step of a block set sliding at 0.3 m/s (condim 3 until it
+    slides, 1 while it does, 3 again once it stops) each sensor reads what MuJoCo's contact
+    list has for its pair (efc_force at the contact's address), 0 without a contact, and
+    the two corners on the table carry the weight once at rest."""
+    scene = load_scene("step-crawl")
+    with SharedGraspSim(scene, MUJOCO) as sim:
+        _lift_finger(sim)
+        sim.world.data.qvel[0] = 0.3
+        model, data = sim.world.model, sim.world.data
+        sensors = {}  # pair name -> sensordata address
+        for k in range(model.nsensor):
+            name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_SENSOR, k)
+            sensors[name] = int(model.sensor_adr[k])
+        assert sorted(sensors) == [f"table0_object_c{i}" for i in range(4)]
+        dims = set()
+        for _ in range(150):  # it stops after 15 ms (the test above)
+            sim.step([0.0, 0.0, 0.0])
+            expected = dict.fromkeys(sensors, 0.0)
+            for c in data.contact:
+                names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in c.geom]
+                key = "_".join(names)
+                if key in expected and c.efc_address >= 0:
+                    expected[key] = float(data.efc_force[c.efc_address])
+                    dims.add(int(c.dim))
+            got = {name: float(data.sensordata[adr]) for name, adr in sensors.items()}
+            assert got == expected
+        assert dims == {1, 3}  # the sliding steps were frictionless, the rest the cone
+    assert sum(got.values()) == pytest.approx(scene.object.mass * G, rel=FORCE_RTOL)
+    assert sum(v > 0.0 for v in got.values()) == 2
+
+
 def test_each_pair_has_the_scene_friction_whatever_the_geoms():
     """MuJoCo combines geom frictions by max; the <pair>s set the scene's mu instead."""
     scene = load_scene("finger-slide")
