@@ -25,12 +25,12 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
 from planner_service.core.planar import adjoint, cross
-from planner_service.core.scene import DEFAULT_CHARACTERISTIC_LENGTH
+from planner_service.core.scene import DEFAULT_CHARACTERISTIC_LENGTH, MAX_CONTACTS_PER_GROUP
 
 if TYPE_CHECKING:  # pragma: no cover
     from planner_service.core.scene import Scene
@@ -89,6 +89,12 @@ class ContactSystem:
     env_edges: np.ndarray
     hand_edges: np.ndarray
     characteristic_length: float
+
+    #: Whether the rows are known to be C-contiguous float64 arrays of the shapes above
+    #: with at most MAX_CONTACTS_PER_GROUP contacts per group: true of a system from
+    #: :meth:`from_arrays` or :meth:`from_scene` (not of one built field by field), whose
+    #: :class:`~planner_service.core.modes.ModeSpace` then skips checking them again.
+    rows_checked: ClassVar[bool] = False
 
     @property
     def n_env(self) -> int:
@@ -149,14 +155,24 @@ class ContactSystem:
         return cls._from_rows(
             adjoint(hand_position, hand_angle),
             _screw_rows(
-                p_e.tolist(),
-                np.asarray(env_normals, dtype=float).reshape(-1, 2).tolist(),
-                np.asarray(env_friction, dtype=float).reshape(-1).tolist(),
+                list(
+                    zip(
+                        p_e.tolist(),
+                        np.asarray(env_normals, dtype=float).reshape(-1, 2).tolist(),
+                        np.asarray(env_friction, dtype=float).reshape(-1).tolist(),
+                        strict=True,
+                    )
+                )
             ),
             _screw_rows(
-                p_h.tolist(),
-                np.asarray(hand_normals, dtype=float).reshape(-1, 2).tolist(),
-                np.asarray(hand_friction, dtype=float).reshape(-1).tolist(),
+                list(
+                    zip(
+                        p_h.tolist(),
+                        np.asarray(hand_normals, dtype=float).reshape(-1, 2).tolist(),
+                        np.asarray(hand_friction, dtype=float).reshape(-1).tolist(),
+                        strict=True,
+                    )
+                )
             ),
             p_e.shape[0],
             p_h.shape[0],
@@ -173,11 +189,9 @@ class ContactSystem:
         L = scene.characteristic_length if characteristic_length is None else characteristic_length
         hand, env, hc = scene.hand, scene.environment, scene.hand_contacts
         return cls._from_rows(
-            adjoint(np.asarray(hand.position), hand.angle),
-            _screw_rows(
-                [c.position for c in env], [c.normal for c in env], [c.friction for c in env]
-            ),
-            _screw_rows([c.position for c in hc], [c.normal for c in hc], [c.friction for c in hc]),
+            adjoint(hand.position, hand.angle),
+            _screw_rows([(c.position, c.normal, c.friction) for c in env]),
+            _screw_rows([(c.position, c.normal, c.friction) for c in hc]),
             len(env),
             len(hc),
             float(L),
@@ -194,51 +208,50 @@ class ContactSystem:
         L: float,
     ) -> ContactSystem:
         """The system from the :func:`_screw_rows` of both groups and ``Ad_WH``: the
-        environment rows ``s · Ad_WH`` and every row scaled (``r D⁻¹``, like a wrench)."""
-        scale = np.array([1.0, 1.0, 1.0 / L])
-        env = (np.array(env_rows).reshape(4, n_e, 3) @ ad) * scale
-        inv_L = 1.0 / L
-        h = hand_rows
-        # scale_wrench of the hand screws, entry by entry: (x * 1.0, y * 1.0, tau * (1 / L)).
-        hand = np.array(
-            [(h[i] * 1.0, h[i + 1] * 1.0, h[i + 2] * inv_L) for i in range(0, len(h), 3)]
-        ).reshape(4, n_h, 3)
-        return cls(
-            env_normal=env[0],
-            env_tangent=env[1],
-            hand_normal=hand[0],
-            hand_tangent=hand[1],
-            env_edges=np.ascontiguousarray(env[2:].transpose(1, 0, 2)),
-            hand_edges=np.ascontiguousarray(-hand[2:].transpose(1, 0, 2)),
-            characteristic_length=L,
+        environment rows ``s · Ad_WH`` and every row scaled (``r D⁻¹``, like a wrench:
+        ``x * 1.0, y * 1.0, τ * (1 / L)``, the same bits as :func:`scale_wrench`)."""
+        scale = np.array((1.0, 1.0, 1.0 / L))
+        rows = np.array(env_rows + hand_rows)  # one array, two contiguous blocks
+        env = (rows[: 12 * n_e].reshape(4, n_e, 3) @ ad) * scale
+        hand = rows[12 * n_e :].reshape(4, n_h, 3) * scale
+        hand_edges = np.empty((n_h, 2, 3))
+        np.negative(hand[2:].transpose(1, 0, 2), out=hand_edges)
+        system = cls(
+            env[0],
+            env[1],
+            hand[0],
+            hand[1],
+            np.ascontiguousarray(env[2:].transpose(1, 0, 2)),
+            hand_edges,
+            L,
         )
+        if n_e <= MAX_CONTACTS_PER_GROUP and n_h <= MAX_CONTACTS_PER_GROUP:
+            object.__setattr__(system, "rows_checked", True)  # an instance attribute
+        return system
 
 
-def _screw_rows(
-    positions: Sequence[Sequence[float]],
-    normals: Sequence[Sequence[float]],
-    friction: Sequence[float],
-) -> list[float]:
+def _screw_rows(contacts: Sequence[tuple[Sequence[float], Sequence[float], float]]) -> list[float]:
     """Screws ``[d; p × d]`` of (normal, left tangent, left edge, right edge) of each
-    contact, direction-major and flattened (a (4, n, 3) array's entries), in the frame
-    of the positions.
+    ``(position, normal, friction)`` contact, direction-major and flattened (a (4, n, 3)
+    array's entries), in the frame of the positions.
 
     The operations of :func:`left_tangent`, :func:`friction_edges` and
     :func:`contact_screw` (``n ± μ t_L`` then ``· 1/√(1+μ²)``; ``p_x d_y − p_y d_x``),
     done on Python floats: the same IEEE operations, so the same bits, at a fraction of
     the cost of many small array operations for a handful of contacts.
     """
-    per: list[list[float]] = [[], [], [], []]
-    for (px, py), (nx, ny), mu in zip(positions, normals, friction, strict=True):
+    normal: list[float] = []
+    tangent: list[float] = []
+    left: list[float] = []
+    right: list[float] = []
+    for (px, py), (nx, ny), mu in contacts:
         px, py, nx, ny, mu = float(px), float(py), float(nx), float(ny), float(mu)
         k = 1.0 / math.sqrt(1.0 + mu * mu)
         tx, ty = -ny, nx
-        dirs = (
-            (nx, ny),
-            (tx, ty),
-            ((nx + mu * tx) * k, (ny + mu * ty) * k),
-            ((nx - mu * tx) * k, (ny - mu * ty) * k),
-        )
-        for out, (dx, dy) in zip(per, dirs, strict=True):
-            out += (dx, dy, px * dy - py * dx)
-    return per[0] + per[1] + per[2] + per[3]
+        lx, ly = (nx + mu * tx) * k, (ny + mu * ty) * k
+        rx, ry = (nx - mu * tx) * k, (ny - mu * ty) * k
+        normal += (nx, ny, px * ny - py * nx)
+        tangent += (tx, ty, px * ty - py * tx)
+        left += (lx, ly, px * ly - py * lx)
+        right += (rx, ry, px * ry - py * rx)
+    return normal + tangent + left + right

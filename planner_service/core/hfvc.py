@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -49,6 +50,20 @@ ACTION_KEYS = ("R_a", "n_af", "omega_av", "eta_af")
 
 def _fail(field: str, problem: str) -> ValueError:
     return ValueError(f"Hfvc.{field}: {problem}")
+
+
+#: Distinct scaling lengths whose ``D``, ``D⁻¹`` are kept (:func:`_scalings`): a run
+#: plans with one or a few ``L``.
+_SCALING_CACHE_SIZE = 16
+
+
+@lru_cache(maxsize=_SCALING_CACHE_SIZE)
+def _scalings(characteristic_length: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(D, D⁻¹)`` of ``L``, read-only (shared by every HFVC of that ``L``)."""
+    d, d_inv = twist_scaling(characteristic_length), wrench_scaling(characteristic_length)
+    d.flags.writeable = False
+    d_inv.flags.writeable = False
+    return d, d_inv
 
 
 @dataclass(frozen=True, eq=False)
@@ -136,19 +151,11 @@ class Hfvc:
             if eta.shape != (n,) or not np.all(np.isfinite(eta)):
                 raise _fail("eta_af", f"must be {n} finite numbers, got {eta.tolist()}")
         n = int(n_af)
-        L = float(characteristic_length)
+        d, d_inv = _scalings(float(characteristic_length))
         # Rows as matrix products R D and R D⁻¹ (not scale_twist/scale_wrench of the rows):
         # the same numbers, and the same signs of zero (-0.0 * 1 + 0.0 * 0 = 0.0) as the
         # planner's JSON has always had.
-        return cls(
-            n_af=n,
-            n_av=PLANAR_DIM - n,
-            R_a=R,
-            velocity_rows=R[n:] @ twist_scaling(L),
-            omega_av=omega,
-            force_rows=R[:n] @ wrench_scaling(L),
-            eta_af=eta,
-        )
+        return cls(n, PLANAR_DIM - n, R, R[n:] @ d, omega, R[:n] @ d_inv, eta)
 
     @classmethod
     def velocity(cls, twist: Any, characteristic_length: float) -> Hfvc:

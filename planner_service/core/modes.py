@@ -20,13 +20,15 @@ with a ``ValueError`` before anything is allocated.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
-from functools import cached_property, lru_cache
+from functools import lru_cache
 from itertools import product
-from typing import NamedTuple
+from typing import Any, Generic, NamedTuple, TypeVar, overload
 
 import numpy as np
 
@@ -93,6 +95,34 @@ MODE_LETTERS = "".join(letter.value for letter in ModeLetter)
 _ORDER = {c: i for i, c in enumerate(MODE_LETTERS)}
 # The kernels' int8 letter codes (indices into MODE_LETTERS).
 _S, _F, _L, _R = (_ORDER[x.value] for x in ModeLetter)
+
+
+_T = TypeVar("_T")
+
+
+class cached_attribute(Generic[_T]):
+    """A cached property without :class:`functools.cached_property`'s lock (taken on
+    every first access in Python 3.11, a measurable part of a cold select): threads that
+    race compute the same value of the frozen instance twice, and one of them is kept."""
+
+    def __init__(self, func: Callable[[Any], _T]) -> None:
+        self.func = func
+        self.name = func.__name__
+        self.__doc__ = func.__doc__
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    @overload
+    def __get__(self, obj: None, owner: type | None = None) -> cached_attribute[_T]: ...
+    @overload
+    def __get__(self, obj: object, owner: type | None = None) -> _T: ...
+    def __get__(self, obj: object | None, owner: type | None = None) -> _T | cached_attribute[_T]:
+        if obj is None:
+            return self
+        value: _T = self.func(obj)
+        obj.__dict__[self.name] = value  # an instance attribute from now on
+        return value
 
 
 class ModeError(ValueError):
@@ -571,19 +601,24 @@ class GroupModes:
         groups are kept (least recently used dropped first).
         """
         check_group_rows(normal_rows, tangent_rows, edges)
-        n, t, e = (
-            _contiguous(normal_rows),
-            _contiguous(tangent_rows),
-            _contiguous(edges, (-1, 2, 3)),
+        return cls._cached(
+            _contiguous(normal_rows), _contiguous(tangent_rows), _contiguous(edges, (-1, 2, 3))
         )
+
+    @classmethod
+    def _cached(cls, n: np.ndarray, t: np.ndarray, e: np.ndarray) -> GroupModes:
+        """:meth:`cached` of rows already checked and contiguous float64 (k, 3), (k, 2, 3)."""
         key = (n.shape[0], n.tobytes(), t.tobytes(), e.tobytes())
         group = _GROUP_CACHE.get(key)
+        # Single calls on the OrderedDict (atomic under the GIL): planner threads share it.
         if group is None:
             group = _GROUP_CACHE[key] = cls._build(n, t, e)
-            if len(_GROUP_CACHE) > GROUP_CACHE_SIZE:
-                del _GROUP_CACHE[next(iter(_GROUP_CACHE))]
+            while len(_GROUP_CACHE) > GROUP_CACHE_SIZE:
+                with contextlib.suppress(KeyError):  # another thread dropped it first
+                    _GROUP_CACHE.popitem(last=False)
         else:
-            _GROUP_CACHE.move_to_end(key)
+            with contextlib.suppress(KeyError):  # another thread dropped it meanwhile
+                _GROUP_CACHE.move_to_end(key)
         return group
 
     @classmethod
@@ -608,7 +643,7 @@ class GroupModes:
             data.codes,
         )
 
-    @cached_property
+    @cached_attribute
     def code_array(self) -> np.ndarray:
         """(n_modes, k) int8 letter codes of :attr:`modes` (what the kernels take)."""
         if self.codes is not None:
@@ -616,7 +651,7 @@ class GroupModes:
         k = len(self.modes[0]) if self.modes else 0
         return np.array([[_ORDER[c] for c in m] for m in self.modes], dtype=np.int8).reshape(-1, k)
 
-    @cached_property
+    @cached_attribute
     def index(self) -> dict[str, int]:
         """Position of each mode string."""
         return {m: i for i, m in enumerate(self.modes)}
@@ -632,19 +667,23 @@ class ModeSpace:
 
     system: ContactSystem
 
-    @cached_property
+    @cached_attribute
     def env(self) -> GroupModes:
         """Modes and cones of the environment group (on ``v_O``)."""
         s = self.system
+        if getattr(s, "rows_checked", False):  # built by ContactSystem itself
+            return GroupModes._cached(s.env_normal, s.env_tangent, s.env_edges)
         return GroupModes.cached(s.env_normal, s.env_tangent, s.env_edges)
 
-    @cached_property
+    @cached_attribute
     def hand(self) -> GroupModes:
         """Modes and cones of the hand group (on ``u = v_O − v_H``)."""
         s = self.system
+        if getattr(s, "rows_checked", False):
+            return GroupModes._cached(s.hand_normal, s.hand_tangent, s.hand_edges)
         return GroupModes.cached(s.hand_normal, s.hand_tangent, s.hand_edges)
 
-    @cached_property
+    @cached_attribute
     def modes(self) -> tuple[str, ...]:
         """All mode strings, environment letters first, sorted."""
         return _full_modes(self.env.modes, self.hand.modes)

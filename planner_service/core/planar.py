@@ -22,6 +22,7 @@ be checked by hand, in the manner of Lynch & Park, *Modern Robotics*.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -65,7 +66,7 @@ def rotation(angle: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
-def adjoint(position: np.ndarray, angle: float) -> np.ndarray:
+def adjoint(position: np.ndarray | Sequence[float], angle: float) -> np.ndarray:
     """Planar adjoint ``Ad = [[R, (p_y, −p_x)ᵀ], [0, 0, 1]]`` of the pose ``(R(angle), p)``.
 
     For a frame B at ``p`` with angle θ in A, ``Ad @ v_B`` is the twist ``v_B``
@@ -140,7 +141,7 @@ def twist_scaling(characteristic_length: float) -> np.ndarray:
            [0. , 1. , 0. ],
            [0. , 0. , 0.5]])
     """
-    return np.diag([1.0, 1.0, characteristic_length])
+    return np.array(((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, characteristic_length)))
 
 
 def wrench_scaling(characteristic_length: float) -> np.ndarray:
@@ -154,7 +155,7 @@ def wrench_scaling(characteristic_length: float) -> np.ndarray:
     >>> float((wrench_scaling(0.5) @ f) @ (twist_scaling(0.5) @ v)), float(f @ v)
     (32.0, 32.0)
     """
-    return np.diag([1.0, 1.0, 1.0 / characteristic_length])
+    return np.array(((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0 / characteristic_length)))
 
 
 def scale_twist(x: np.ndarray, characteristic_length: float) -> np.ndarray:

@@ -13,6 +13,8 @@ import struct
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from planner_service.core.contacts import ContactSystem
 from planner_service.core.errors import InfeasibleModeError, PlannerError
 from planner_service.core.modes import GROUP_CACHE_SIZE, ImpossibleModeError, ModeError, ModeSpace
@@ -28,7 +30,6 @@ from planner_service.core.wrench_stamping import (
     Candidate,
     ModeAnalysis,
     Selection,
-    scaled_goal,
     shared_grasping_control,
     wrench_stamping,
 )
@@ -187,6 +188,15 @@ def mode_table(scene: Scene, characteristic_length: float | None = None) -> Mode
     )
 
 
+def _scaled_goal(goal: Goal, characteristic_length: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`scaled_goal` of ``goal.G_array``, ``goal.b_array`` without the copies in
+    between: the same divisions, so the same bits."""
+    G = np.array(goal.G, dtype=float).reshape(len(goal.G), 6)
+    G[:, 2] /= characteristic_length
+    G[:, 5] /= characteristic_length
+    return G, np.array(goal.b, dtype=float).reshape(-1)
+
+
 def _goal(scene: Scene, goal: Goal | None) -> Goal:
     g = goal if goal is not None else scene.goal
     if g is None:
@@ -221,7 +231,7 @@ def select(
     g = _goal(scene, goal)
     kf = _force_magnitude(scene, force_magnitude)
     a = analyze(scene, characteristic_length)
-    G, b = scaled_goal(g.G_array, g.b_array, a.system.characteristic_length)
+    G, b = _scaled_goal(g, a.system.characteristic_length)
     return shared_grasping_control(a, G, b, kf, scene.name)
 
 
@@ -247,6 +257,6 @@ def stamp(
     g = _goal(scene, goal)
     kf = _force_magnitude(scene, force_magnitude)
     a = analyze_mode(scene, mode, characteristic_length)
-    G, b = scaled_goal(g.G_array, g.b_array, a.system.characteristic_length)
+    G, b = _scaled_goal(g, a.system.characteristic_length)
     cand: Candidate = wrench_stamping(a, mode, G, b, kf)
     return Selection.from_candidates(scene.name, [cand])

@@ -26,12 +26,13 @@ highest ``Ψ`` (``Ψ > 0``), together with why each other mode dropped out.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
-from functools import cached_property
+from functools import cached_property, lru_cache
 from typing import Any
 
 import numpy as np
@@ -51,7 +52,13 @@ from planner_service.core.cones import (
 from planner_service.core.contacts import ContactSystem
 from planner_service.core.hfvc import Hfvc
 from planner_service.core.hybrid_servoing import EIGEN_TOL, RANK_TOL, ZERO_VELOCITY_TOL
-from planner_service.core.modes import _GROUP_CACHE, GROUP_CACHE_SIZE, GroupModes, ModeSpace
+from planner_service.core.modes import (
+    _GROUP_CACHE,
+    GROUP_CACHE_SIZE,
+    GroupModes,
+    ModeSpace,
+    cached_attribute,
+)
 from planner_service.core.scene import DEFAULT_FORCE_MAGNITUDE
 
 __all__ = [
@@ -271,7 +278,7 @@ class ModeAnalysis:
     def system(self) -> ContactSystem:
         return self.space.system
 
-    @cached_property
+    @cached_attribute
     def arrays(self) -> _b.Analysis:
         """F-feasibility, packed ``C_m`` and Φ_g of every mode (one compiled pass,
         :func:`planner_service.core.batch._analyze`); mode ``i * n_h + j`` is
@@ -280,17 +287,25 @@ class ModeAnalysis:
         key = (env, hand)  # GroupModes compare by identity; cached ones are shared
         arrays = _ANALYSIS_CACHE.get(key)
         if arrays is None:
-            s = self.system
+            i, j = self._all_fixed
             arrays = _ANALYSIS_CACHE[key] = _b.analyze_groups(
-                env.wrench_cones.packed,
-                hand.wrench_cones.packed,
-                env.index["f" * s.n_env],
-                hand.index["f" * s.n_hand],
-                TOL,
+                env.wrench_cones.packed, hand.wrench_cones.packed, i, j, TOL
             )
-            if len(_ANALYSIS_CACHE) > GROUP_CACHE_SIZE:
-                del _ANALYSIS_CACHE[next(iter(_ANALYSIS_CACHE))]
+            # Single calls on the OrderedDict (atomic under the GIL): planner threads share it.
+            while len(_ANALYSIS_CACHE) > GROUP_CACHE_SIZE:
+                with contextlib.suppress(KeyError):  # another thread dropped it first
+                    _ANALYSIS_CACHE.popitem(last=False)
         return arrays
+
+    @cached_attribute
+    def _all_fixed(self) -> tuple[int, int]:
+        """Positions of the all-fixed mode in the two groups' modes (a scan of a few
+        strings: a cold select needs no group's :attr:`GroupModes.index`)."""
+        s = self.system
+        return (
+            self.space.env.modes.index("f" * s.n_env),
+            self.space.hand.modes.index("f" * s.n_hand),
+        )
 
     @cached_property
     def _mode_cone_set(self) -> ConeSet:
@@ -438,6 +453,14 @@ def _direction(angle: float, dimension: int) -> np.ndarray:
     return np.array([math.cos(angle), math.sin(angle)])
 
 
+def _force_command(angle: float, dimension: int, force_magnitude: float) -> list[float]:
+    """``η_af = −K_F a`` of the direction :func:`_direction` of ``angle``, entry by entry
+    (the same products as ``-force_magnitude * _direction(angle, dimension)``)."""
+    if dimension == 1:
+        return [-force_magnitude * (1.0 if circular_distance(angle, 0.0) < 0.5 * math.pi else -1.0)]
+    return [-force_magnitude * math.cos(angle), -force_magnitude * math.sin(angle)]
+
+
 def direction_angle(direction: np.ndarray) -> float:
     """Inverse of the force direction of an angle (:func:`_direction`): the angle in
     ``[0, 2π)`` of a non-zero direction in R^1 (0 or π) or R^2."""
@@ -540,7 +563,8 @@ def _stamps(analysis: ModeAnalysis, G: np.ndarray, b: np.ndarray, asked: np.ndar
     a = analysis.arrays
     G = np.ascontiguousarray(G, dtype=float).reshape(-1, 6)
     b = np.ascontiguousarray(b, dtype=float).reshape(-1)
-    reach = np.full(a.feasible.shape[0], _b.REACH_UNKNOWN, np.int8)
+    reach = np.empty(a.feasible.shape[0], np.int8)
+    reach.fill(_b.REACH_UNKNOWN)
     if G.shape[0] > _b.MAX_KERNEL_GOAL_ROWS:  # beyond R^3: SVD / LP, per mode
         for k in np.flatnonzero(a.feasible & asked).tolist():
             m = space.modes[k]
@@ -548,14 +572,14 @@ def _stamps(analysis: ModeAnalysis, G: np.ndarray, b: np.ndarray, asked: np.ndar
     return _b.stamp_modes(
         env.faces.packed,
         hand.faces.packed,
-        env.code_array,
-        hand.code_array,
+        env.code_array if env.codes is None else env.codes,  # codes: no cached_property
+        hand.code_array if hand.codes is None else hand.codes,
         np.ascontiguousarray(s.env_normal),
         np.ascontiguousarray(s.env_tangent),
         np.ascontiguousarray(s.hand_normal),
         np.ascontiguousarray(s.hand_tangent),
         a,
-        analysis.mode_index("f" * s.n_contacts),
+        analysis._all_fixed[0] * len(hand.modes) + analysis._all_fixed[1],
         G,
         b,
         asked,
@@ -604,7 +628,9 @@ def _candidate(
 ) -> Candidate:
     """The :class:`Candidate` of mode ``k`` from the kernels' stamps and choices of
     force (``choices`` may be ``None`` when no mode is pending)."""
-    mode = analysis.space.modes[k]
+    space = analysis.space
+    env, hand = space.env.modes, space.hand.modes
+    mode = env[k // len(hand)] + hand[k % len(hand)]  # ModeSpace.modes[k], without building them
     code = int(st.status[k])
     if code == _b.F_INFEASIBLE:
         return Candidate(mode, Status.F_INFEASIBLE, 0.0)
@@ -617,17 +643,18 @@ def _candidate(
     n_av = int(st.n_av[k])
     n_af = 3 - n_av
     L = analysis.system.characteristic_length
-    R = np.array(st.R_a[k])
+    eta: list[float]
     if n_af == 0:  # no competitor
-        eta = np.zeros(0)
+        eta = []
         phi_c = math.inf
     else:
         assert choices is not None
         angle, phi_c = float(choices.angle[k]), float(choices.phi_c[k])
         # NaN angle: the goal's wrenches have no force-controlled component, η_af = 0.
-        eta = np.zeros(n_af) if math.isnan(angle) else -force_magnitude * _direction(angle, n_af)
-    # R_a orthonormal by construction (hybrid servoing); η_af completes the HFVC.
-    hfvc = Hfvc.from_scaled(R, n_af, st.omega_av[k, :n_av], eta, L, validate=False)
+        eta = [0.0] * n_af if math.isnan(angle) else _force_command(angle, n_af, force_magnitude)
+    # R_a orthonormal by construction (hybrid servoing); η_af completes the HFVC
+    # (from_scaled copies R_a and ω_av out of the kernels' arrays).
+    hfvc = Hfvc.from_scaled(st.R_a[k], n_af, st.omega_av[k, :n_av], eta, L, validate=False)
     return Candidate(mode, Status.SOLUTION, phi_g, phi_c, min(phi_c, phi_g), hfvc)
 
 
@@ -641,6 +668,17 @@ def _stamp(
     st = _stamps(analysis, G, b, asked)
     choices = _choices(analysis, st) if st.status[k] == _b.PENDING else None
     return _candidate(analysis, st, choices, k, force_magnitude)
+
+
+#: Distinct mode counts whose all-true ``asked`` masks are kept (:func:`_all_asked`).
+_ASKED_CACHE_SIZE = 64
+
+
+@lru_cache(maxsize=_ASKED_CACHE_SIZE)
+def _all_asked(n: int) -> np.ndarray:
+    """Every one of ``n`` modes asked for (shared: the kernels only read ``asked``;
+    writable, as the compiled signature takes it)."""
+    return np.ones(n, np.bool_)
 
 
 def shared_grasping_control(
@@ -672,13 +710,13 @@ def shared_grasping_control(
         All modes with their status; ``best`` is the solution of highest Ψ > 0.
     """
     n = analysis.arrays.feasible.shape[0]
-    st = _stamps(analysis, G, b, np.ones(n, np.bool_))
+    st = _stamps(analysis, G, b, _all_asked(n))
     status = st.status
     pending = status == _b.PENDING
     choices = _choices(analysis, st) if pending.any() else None
     finished = {
         k: _candidate(analysis, st, choices, k, force_magnitude)
-        for k in np.flatnonzero(pending | (status == _b.SOLUTION)).tolist()
+        for k in (pending | (status == _b.SOLUTION)).nonzero()[0].tolist()
     }
     # The best: first in the order of _sort_candidates among the solutions with Ψ > 0
     # (decreasing Ψ, then decreasing Φ_g, then mode order), found among the few
