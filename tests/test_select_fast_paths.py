@@ -16,6 +16,7 @@ import math
 import numpy as np
 import pytest
 
+from planner_service.core.cones import circular_distance
 from planner_service.core.contacts import ContactSystem
 from planner_service.core.hfvc import Hfvc
 from planner_service.core.modes import MAX_CONTACTS_PER_GROUP, ModeSpace
@@ -23,7 +24,6 @@ from planner_service.core.planner import _scaled_goal
 from planner_service.core.scene import Goal, example_names, load_scene
 from planner_service.core.wrench_stamping import (
     ModeAnalysis,
-    _direction,
     _force_command,
     clear_caches,
     scaled_goal,
@@ -95,6 +95,13 @@ def test_scaled_goal_of_a_goal_by_hand():
     assert b.tolist() == [0.1, -0.2]
     G2, b2 = scaled_goal(goal.G_array, goal.b_array, 0.5)
     assert G.tobytes() == G2.tobytes() and b.tobytes() == b2.tobytes()
+
+
+def _direction(angle: float, dimension: int) -> np.ndarray:
+    """The unit force direction as the array the command was once built from."""
+    if dimension == 1:
+        return np.array([1.0 if circular_distance(angle, 0.0) < 0.5 * math.pi else -1.0])
+    return np.array([math.cos(angle), math.sin(angle)])
 
 
 @pytest.mark.parametrize("dimension", [1, 2])

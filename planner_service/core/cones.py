@@ -509,13 +509,6 @@ def _intersection_into(a: Halfspaces, b: Halfspaces, w: ConeWork, tol: float) ->
 
 
 @kernel
-def _facets(g: np.ndarray, span: np.ndarray, tol: float) -> np.ndarray:
-    """:func:`_facets_into` on a new buffer."""
-    buf = np.empty((2 * g.shape[0] * g.shape[0] + 2, 3))
-    return buf[: _facets_into(g, span, buf, tol)]
-
-
-@kernel
 def _generated_halfspaces(generators: np.ndarray, tol: float) -> Halfspaces:
     """:class:`Halfspaces` (facets, complement) of the cone of ``generators``: what a
     membership test needs, without the rays of :func:`_cone_data`."""

@@ -447,22 +447,16 @@ def control_margin(angle: float, others: list[AngularSet]) -> float:
     return float(_fc._margin(float(angle), arcs, offsets, ends, end_offsets, TOL))
 
 
-def _direction(angle: float, dimension: int) -> np.ndarray:
-    if dimension == 1:
-        return np.array([1.0 if circular_distance(angle, 0.0) < 0.5 * math.pi else -1.0])
-    return np.array([math.cos(angle), math.sin(angle)])
-
-
 def _force_command(angle: float, dimension: int, force_magnitude: float) -> list[float]:
-    """``η_af = −K_F a`` of the direction :func:`_direction` of ``angle``, entry by entry
-    (the same products as ``-force_magnitude * _direction(angle, dimension)``)."""
+    """``η_af = −K_F a`` for the unit force direction ``a`` at ``angle``: in R^2
+    ``(cos, sin)``, in R^1 the sign of the nearer of 0 and π; entry by entry on floats."""
     if dimension == 1:
         return [-force_magnitude * (1.0 if circular_distance(angle, 0.0) < 0.5 * math.pi else -1.0)]
     return [-force_magnitude * math.cos(angle), -force_magnitude * math.sin(angle)]
 
 
 def direction_angle(direction: np.ndarray) -> float:
-    """Inverse of the force direction of an angle (:func:`_direction`): the angle in
+    """Inverse of the force direction of an angle (:func:`_force_command`): the angle in
     ``[0, 2π)`` of a non-zero direction in R^1 (0 or π) or R^2."""
     a = np.asarray(direction, dtype=float).reshape(-1)
     if a.shape[0] == 1:
@@ -572,8 +566,8 @@ def _stamps(analysis: ModeAnalysis, G: np.ndarray, b: np.ndarray, asked: np.ndar
     return _b.stamp_modes(
         env.faces.packed,
         hand.faces.packed,
-        env.code_array if env.codes is None else env.codes,  # codes: no cached_property
-        hand.code_array if hand.codes is None else hand.codes,
+        env.code_array,
+        hand.code_array,
         np.ascontiguousarray(s.env_normal),
         np.ascontiguousarray(s.env_tangent),
         np.ascontiguousarray(s.hand_normal),
