@@ -5,6 +5,7 @@ Writes JSON results under docs/robustness-data/ and figures under docs/figures/:
     .venv/bin/python benchmarks/robustness_experiments.py robustness [--workers 2]
     .venv/bin/python benchmarks/robustness_experiments.py gravity [--steps 21] [--workers 2]
     .venv/bin/python benchmarks/robustness_experiments.py gravity-fine [--steps 61]  # after gravity
+    .venv/bin/python benchmarks/robustness_experiments.py force-direction-fine [--workers 2]
     .venv/bin/python benchmarks/robustness_experiments.py map [--grid 9] [--samples 100] [--workers 2]
     .venv/bin/python benchmarks/robustness_experiments.py baselines [--trials 40] [--workers 2]
     .venv/bin/python benchmarks/robustness_experiments.py plot      # re-plot stored results
@@ -202,6 +203,65 @@ def gravity_fine(args: argparse.Namespace) -> None:
     _write(
         "gravity-margin-fine",
         {"steps": steps, "trials": case.trials, "rows": rows, "wall_s": time.perf_counter() - t0},
+    )
+
+
+def force_direction_fine(args: argparse.Namespace) -> None:
+    """The force-direction break-away of every plan with a finite Φ_c, finely: each sign
+    of the error alone (one-sided windows), 13 sizes 0.005 rad apart over Φ_c ± 0.03 rad,
+    the case's trials. The coarse sweep (0.02 rad) put Φ_c inside or within 0.012 rad of
+    every bracket but could not order llff (Φ_c 0.108) and sfff (0.127) on cube-palm."""
+    import dataclasses
+
+    from sgenv.robustness import PerturbRange, load_case, run_robustness
+
+    half, steps = 0.03, 13
+    rows = []
+    t0 = time.perf_counter()
+    for name in ("cube-palm-x-velocity", "cube-palm-six-modes", "cube-palm-rough-x-velocity"):
+        case = load_case(name)
+        for entry in case.entries:
+            probe = PerturbRange("force_direction_error", 0.0, 0.01)
+            phi_c = (
+                run_robustness(
+                    dataclasses.replace(
+                        case, entries=(entry,), perturbations=(probe,), steps=2, trials=1
+                    )
+                )
+                .entries[0]
+                .phi_c
+            )
+            if not math.isfinite(phi_c):
+                continue
+            row: dict = {"case": name, "label": entry.label, "phi_c": phi_c}
+            for sign, key in ((1.0, "positive"), (-1.0, "negative")):
+                lo, hi = sorted((sign * max(phi_c - half, 0.0), sign * (phi_c + half)))
+                field = PerturbRange("force_direction_error", lo, hi)
+                single = dataclasses.replace(
+                    case, entries=(entry,), perturbations=(field,), steps=steps
+                )
+                with _pool(args.workers) as pool:
+                    r = run_robustness(single, executor=pool).entries[0]
+                sizes = field.sizes(steps)
+                holds = r.holds["force_direction_error"]
+                first_fail = next((i for i, h in enumerate(holds) if not h), None)
+                row[key] = {
+                    "window_rad": [float(sizes[0]), float(sizes[-1])],
+                    "holds_to_rad": None
+                    if first_fail in (None, 0)
+                    else float(sizes[first_fail - 1]),
+                    "fails_at_rad": None if first_fail is None else float(sizes[first_fail]),
+                    "holds": holds,
+                }
+            rows.append(row)
+            print(
+                f"  {name:28s} {entry.label:24s} phi_c {phi_c:.4f}: "
+                f"+ {row['positive']['holds_to_rad']}/{row['positive']['fails_at_rad']}  "
+                f"- {row['negative']['holds_to_rad']}/{row['negative']['fails_at_rad']}"
+            )
+    _write(
+        "force-direction-fine",
+        {"steps": steps, "half_window_rad": half, "rows": rows, "wall_s": time.perf_counter() - t0},
     )
 
 
@@ -429,7 +489,16 @@ def main() -> None:
     )
     parser.add_argument(
         "what",
-        choices=["robustness", "gravity", "gravity-fine", "map", "baselines", "plot", "tables"],
+        choices=[
+            "robustness",
+            "gravity",
+            "gravity-fine",
+            "force-direction-fine",
+            "map",
+            "baselines",
+            "plot",
+            "tables",
+        ],
     )
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--cases", nargs="*")
@@ -449,6 +518,7 @@ def main() -> None:
         "robustness": robustness,
         "gravity": gravity,
         "gravity-fine": gravity_fine,
+        "force-direction-fine": force_direction_fine,
         "map": control_law_map,
         "baselines": baselines,
         "plot": plot,

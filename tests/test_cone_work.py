@@ -18,9 +18,13 @@ from hypothesis import strategies as st
 from planner_service.core.cones import (
     TOL,
     Halfspaces,
+    _cone_data,
     _cone_work,
     _generated_cone,
     _intersection_into,
+    _new_buffers,
+    _pack,
+    _packed_result,
     cone_from_generators,
 )
 
@@ -82,3 +86,32 @@ def test_workspace_is_reused_cone_after_cone():
     second = _generated_cone(np.array([[0.0, 0.0, 2.0]]), 1, w, TOL)
     assert np.array_equal(second.rays, [[0.0, 0.0, 1.0]])
     assert second.lineality.shape == (0, 3) and second.span.shape == (1, 3)
+
+
+def test_packing_grows_its_buffer_and_keeps_every_field():
+    # _new_buffers(n) starts with 8 n + 8 rows per field. A cone of 40 generators
+    # around a circle has 40 rays and 40 facets, so packing two of them (and two small
+    # cones) as 4 cones outgrows the 40 first rows, then the 80 of the grown buffer;
+    # each growth must carry the rows of every field packed so far. The packed rows of
+    # cone i, field j are then cone i's own array j, in order.
+    th = np.linspace(0.0, 2.0 * np.pi, 40, endpoint=False)
+    circle = np.c_[np.cos(th), np.sin(th), np.ones(40)]
+    tilted = circle @ np.array([[1.0, 0.0, 0.0], [0.0, 0.8, 0.6], [0.0, -0.6, 0.8]])
+    cones = [
+        _cone_data(np.eye(3), TOL),
+        _cone_data(circle, TOL),
+        _cone_data(np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]), TOL),
+        _cone_data(tilted, TOL),
+    ]
+    assert cones[1].rays.shape[0] == 40 and cones[3].facets.shape[0] == 40
+    buf, counts, offsets = _new_buffers(len(cones))
+    start_rows = buf.shape[1]
+    for i, c in enumerate(cones):
+        buf = _pack(c, buf, counts, offsets, i)
+    assert buf.shape[1] > 2 * start_rows  # grew twice
+    packed = _packed_result(buf, counts, offsets)
+    for j in range(5):
+        rows = packed[j]
+        assert rows.shape[0] == sum(c[j].shape[0] for c in cones)
+        for i, c in enumerate(cones):
+            assert np.array_equal(rows[offsets[j, i] : offsets[j, i + 1]], c[j])

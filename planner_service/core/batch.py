@@ -227,7 +227,7 @@ def _analyze(
             if h_ok[j] and _pair_meets(_halfspaces_of(env, i), _halfspaces_of(hand, j), s, tol):
                 slot[i * nh + j] = pairs
                 pairs += 1
-    bufs, counts, offsets = _new_buffers(pairs)
+    packed, counts, offsets = _new_buffers(pairs)
     feasible = np.zeros(n, np.bool_)
     phi_g = np.zeros(n)
     w = _cone_work(_work_rows(most))  # every C_m is built in w, packed, then replaced
@@ -237,13 +237,13 @@ def _analyze(
             continue
         i, j = m // nh, m % nh
         cm = _intersection_into(_halfspaces_of(env, i), _halfspaces_of(hand, j), w, tol)
-        _pack(cm, bufs, counts, offsets, k)
+        packed = _pack(cm, packed, counts, offsets, k)
         if cm.span.shape[0] > 0:
             feasible[m] = True
             # w.gens is free once C_m is built: it takes C_m's generators for Φ_g.
             buf = _fit(w.gens, 2 * cm.lineality.shape[0] + cm.rays.shape[0])
             phi_g[m] = _phi_g_into(_cone_at(env, i), _cone_at(hand, j), cm, buf, tol)
-    return Analysis(slot, _packed_result(bufs, counts, offsets), feasible, phi_g)
+    return Analysis(slot, _packed_result(packed, counts, offsets), feasible, phi_g)
 
 
 @kernel

@@ -727,48 +727,58 @@ def _pairs_meet(
     return out
 
 
-@kernel
-def _push(bufs, j: int, counts: np.ndarray, offsets: np.ndarray, i: int, rows: np.ndarray) -> None:
-    """Append ``rows`` to field ``j`` of the packed buffers (growing it if needed) as cone ``i``."""
+@kernel(inline=True)
+def _push(
+    buf: np.ndarray, j: int, counts: np.ndarray, offsets: np.ndarray, i: int, rows: np.ndarray
+) -> np.ndarray:
+    """Append ``rows`` to field ``j`` of the packed buffer ``buf`` (see :func:`_new_buffers`)
+    as cone ``i``; returns the buffer, a new larger one (every field copied) when ``buf``
+    had too few rows."""
     count = counts[j]
     need = count + rows.shape[0]
-    buf = bufs[j]
-    if need > buf.shape[0]:
-        grown = np.empty((max(need, 2 * buf.shape[0]), 3))
-        _copy_rows(grown, 0, buf[:count], 1.0)
-        bufs[j] = grown
+    if need > buf.shape[1]:
+        grown = np.empty((buf.shape[0], max(need, 2 * buf.shape[1]), 3))
+        for f in range(buf.shape[0]):
+            _copy_rows(grown[f], 0, buf[f, : counts[f]], 1.0)
         buf = grown
-    _copy_rows(buf, count, rows, 1.0)
+    _copy_rows(buf[j], count, rows, 1.0)
     counts[j] = need
     offsets[j, i + 1] = need
+    return buf
+
+
+@kernel(inline=True)
+def _pack(
+    cone: ConeArrays, buf: np.ndarray, counts: np.ndarray, offsets: np.ndarray, i: int
+) -> np.ndarray:
+    """Append the arrays of cone ``i`` to the packed buffer of :func:`_new_buffers`;
+    returns the buffer to use from now on (``buf = _pack(cone, buf, counts, offsets, i)``:
+    a new one when it grew)."""
+    buf = _push(buf, 0, counts, offsets, i, cone.rays)
+    buf = _push(buf, 1, counts, offsets, i, cone.lineality)
+    buf = _push(buf, 2, counts, offsets, i, cone.facets)
+    buf = _push(buf, 3, counts, offsets, i, cone.span)
+    return _push(buf, 4, counts, offsets, i, cone.complement)
 
 
 @kernel
-def _pack(cone: ConeArrays, bufs, counts: np.ndarray, offsets: np.ndarray, i: int) -> None:
-    """Append the arrays of cone ``i`` to the packed buffers of :func:`_new_buffers`."""
-    _push(bufs, 0, counts, offsets, i, cone.rays)
-    _push(bufs, 1, counts, offsets, i, cone.lineality)
-    _push(bufs, 2, counts, offsets, i, cone.facets)
-    _push(bufs, 3, counts, offsets, i, cone.span)
-    _push(bufs, 4, counts, offsets, i, cone.complement)
+def _new_buffers(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A growable packed buffer for ``n`` cones: the rows (5, R, 3), one plane per field
+    of :data:`CONE_FIELDS` (one array, not a list of five: a numba list costs reference
+    counting and bounds checks per access, which made packing cost more than building
+    the cones it packs), the row count of each field (5,) and the offsets (5, n + 1)."""
+    return np.empty((5, 8 * n + 8, 3)), np.zeros(5, np.int64), np.zeros((5, n + 1), np.int64)
 
 
 @kernel
-def _new_buffers(n: int):
-    """Growable buffers for ``n`` packed cones: (one buffer per field, row counts, offsets)."""
-    bufs = [np.empty((8 * n + 8, 3)) for _ in range(5)]
-    return bufs, np.zeros(5, np.int64), np.zeros((5, n + 1), np.int64)
-
-
-@kernel
-def _packed_result(bufs, counts: np.ndarray, offsets: np.ndarray) -> PackedCones:
-    """The filled buffers of :func:`_new_buffers` as :class:`PackedCones`."""
+def _packed_result(buf: np.ndarray, counts: np.ndarray, offsets: np.ndarray) -> PackedCones:
+    """The filled buffer of :func:`_new_buffers` as :class:`PackedCones`."""
     return PackedCones(
-        bufs[0][: counts[0]].copy(),
-        bufs[1][: counts[1]].copy(),
-        bufs[2][: counts[2]].copy(),
-        bufs[3][: counts[3]].copy(),
-        bufs[4][: counts[4]].copy(),
+        buf[0, : counts[0]].copy(),
+        buf[1, : counts[1]].copy(),
+        buf[2, : counts[2]].copy(),
+        buf[3, : counts[3]].copy(),
+        buf[4, : counts[4]].copy(),
         offsets,
     )
 
@@ -779,16 +789,16 @@ def _batch_intersections(
 ) -> PackedCones:
     """Cone data of ``A[ia[k]] ∩ B[ib[k]]`` for every k, packed."""
     n = ia.shape[0]
-    bufs, counts, offsets = _new_buffers(n)
+    buf, counts, offsets = _new_buffers(n)
     for k in range(n):
-        _pack(
+        buf = _pack(
             _intersection_data(_halfspaces_at(a, ia[k]), _halfspaces_at(b, ib[k]), tol),
-            bufs,
+            buf,
             counts,
             offsets,
             k,
         )
-    return _packed_result(bufs, counts, offsets)
+    return _packed_result(buf, counts, offsets)
 
 
 # --------------------------------------------------------------------------- the Cone

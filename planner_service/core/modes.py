@@ -426,6 +426,21 @@ def _velocity_generators(env: np.ndarray, hand: np.ndarray) -> np.ndarray:
     return out
 
 
+@kernel(inline=True)
+def _scaled_rows(env: np.ndarray, hand: np.ndarray) -> np.ndarray:
+    """Rows on scaled ``V`` from a mode's environment rows ``e`` and hand rows ``h``:
+    ``[e, 0]`` and ``[h, −h]`` (docs/method.md §3)."""
+    m = np.zeros((env.shape[0] + hand.shape[0], 6))
+    for i in range(env.shape[0]):
+        for c in range(3):
+            m[i, c] = env[i, c]
+    for i in range(hand.shape[0]):
+        for c in range(3):
+            m[env.shape[0] + i, c] = hand[i, c]
+            m[env.shape[0] + i, 3 + c] = -hand[i, c]
+    return m
+
+
 @kernel
 def _natural_constraints(
     env_normal: np.ndarray,
@@ -438,18 +453,7 @@ def _natural_constraints(
     """``(N_m, M_m)`` on scaled ``V``: ``[E_e, 0]`` and ``[E_h, −E_h]`` (docs/method.md §3)."""
     fe = _face_rows(env_normal, env_tangent, env_code)
     fh = _face_rows(hand_normal, hand_tangent, hand_code)
-    out = []
-    for e, h in ((fe.equalities, fh.equalities), (fe.strict, fh.strict)):
-        m = np.zeros((e.shape[0] + h.shape[0], 6))
-        for i in range(e.shape[0]):
-            for c in range(3):
-                m[i, c] = e[i, c]
-        for i in range(h.shape[0]):
-            for c in range(3):
-                m[e.shape[0] + i, c] = h[i, c]
-                m[e.shape[0] + i, 3 + c] = -h[i, c]
-        out.append(m)
-    return out[0], out[1]
+    return _scaled_rows(fe.equalities, fh.equalities), _scaled_rows(fe.strict, fh.strict)
 
 
 @kernel
@@ -469,9 +473,9 @@ def _group_data(rows: GroupRows, max_contacts: int, tol: float) -> GroupData:
     for i in range(n):
         gens = _fit(w.gens, 2 * k)
         n_edges = _edge_rows_into(rows.edges, codes[i], gens)
-        _pack(_generated_cone(gens, n_edges, w, tol), wb, wc, wo, i)
+        wb = _pack(_generated_cone(gens, n_edges, w, tol), wb, wc, wo, i)
         ns, ne = _face_planes_into(rows.normal, rows.tangent, codes[i], raw)
-        _pack(_halfspace_into(raw[:ns], raw[ns : ns + ne], w, tol), fb, fc, fo, i)
+        fb = _pack(_halfspace_into(raw[:ns], raw[ns : ns + ne], w, tol), fb, fc, fo, i)
     return GroupData(codes, _packed_result(wb, wc, wo), _packed_result(fb, fc, fo))
 
 
