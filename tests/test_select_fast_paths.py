@@ -179,3 +179,63 @@ def test_threads_planning_at_once_get_the_sequential_answers():
     ):
         assert (mode, statuses) == (mode_0, statuses_0)
         assert np.allclose(numbers, numbers_0, rtol=1e-9, atol=1e-12)
+
+
+def _hex(x):
+    """``x`` (a Selection's JSON document) with every float as its exact bits."""
+    if isinstance(x, dict):
+        return {k: _hex(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_hex(v) for v in x]
+    if isinstance(x, float):
+        return x.hex()
+    return x
+
+
+def _goals(scene, rng):
+    """The scene's goal, three random goals of 1-3 rows and one of 4 rows (beyond the
+    compiled reachability test: the general path decides it per mode)."""
+    yield scene.goal
+    for rows in (1, 2, 3, 4):
+        G = rng.normal(size=(rows, 6)).round(3)
+        b = rng.normal(0.0, 0.1, size=rows).round(3)
+        yield Goal(G=tuple(map(tuple, G.tolist())), b=tuple(b.tolist()))
+
+
+@pytest.mark.parametrize("name", example_names())
+def test_first_second_and_later_requests_plan_the_same(name):
+    # A geometry seen for the first time is planned in one compiled pass that keeps
+    # nothing (select_in_one_pass); the second request builds and keeps its analysis;
+    # the third reuses it. All three, and Algorithm 1 on a freshly built analysis, give
+    # the same document bit for bit; a goal of more than 3 rows never takes the one pass.
+    from planner_service.core.batch import MAX_KERNEL_GOAL_ROWS
+    from planner_service.core.planner import _geometry_key, select
+    from planner_service.core.wrench_stamping import SCENE_ANALYSES, SEEN_ONCE
+
+    scene = load_scene(name)
+    key = _geometry_key(scene, scene.characteristic_length)
+    rng = np.random.default_rng(7)
+    for goal in _goals(scene, rng):
+        clear_caches()
+        docs = []
+        first = select(scene, goal)
+        one_pass = len(goal.G) <= MAX_KERNEL_GOAL_ROWS
+        assert (key in SEEN_ONCE) == one_pass
+        assert (key in SCENE_ANALYSES) == (not one_pass)
+        docs.append(_hex(first.to_dict()))
+        second = select(scene, goal)
+        assert key in SCENE_ANALYSES  # kept from the second request on
+        docs.append(_hex(second.to_dict()))
+        docs.append(_hex(select(scene, goal).to_dict()))
+        clear_caches()
+        G, b = scaled_goal(goal.G_array, goal.b_array, scene.characteristic_length)
+        fresh = shared_grasping_control(
+            ModeAnalysis(ModeSpace(ContactSystem.from_scene(scene))),
+            G,
+            b,
+            scene.force_magnitude,
+            scene.name,
+        )
+        docs.append(_hex(fresh.to_dict()))
+        assert docs[0] == docs[1] == docs[2] == docs[3]
+        assert (first.best is None) == (fresh.best is None)

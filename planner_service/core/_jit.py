@@ -66,6 +66,7 @@ F = Callable[..., Any]
 #: invalidates every cached kernel (see the module docstring).
 KERNEL_MODULES = (
     "_jit.py",
+    "algorithm1.py",
     "batch.py",
     "cones.py",
     "force_choice.py",

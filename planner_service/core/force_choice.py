@@ -336,6 +336,25 @@ def choose_forces(
     offsets, kinds, vectors, has_hint = _pending_projections(
         status, n_av, r_a, compatible, compatible_offsets, slot, rays, lineality, cone_offsets, tol
     )
+    return finish_choices(
+        status, n_av, compatible_offsets, offsets, kinds, vectors, has_hint, tol, angle_tol
+    )
+
+
+def finish_choices(
+    status: np.ndarray,
+    n_av: np.ndarray,
+    compatible_offsets: np.ndarray,
+    offsets: np.ndarray,
+    kinds: np.ndarray,
+    vectors: np.ndarray,
+    has_hint: np.ndarray,
+    tol: float,
+    angle_tol: float,
+) -> ForceChoices:
+    """Passes 2 and 3 of :func:`choose_forces` (the angles, then the choices) from the
+    results of pass 1, :func:`_pending_projections` (``offsets``, ``kinds``,
+    ``vectors``, ``has_hint``)."""
     return ForceChoices(
         *_choose_pending(
             status,

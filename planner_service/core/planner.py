@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from planner_service.core.batch import MAX_KERNEL_GOAL_ROWS
 from planner_service.core.contacts import ContactSystem
 from planner_service.core.errors import InfeasibleModeError, PlannerError
 from planner_service.core.modes import GROUP_CACHE_SIZE, ImpossibleModeError, ModeError, ModeSpace
@@ -27,9 +28,11 @@ from planner_service.core.scene import (
 )
 from planner_service.core.wrench_stamping import (
     SCENE_ANALYSES,
+    SEEN_ONCE,
     Candidate,
     ModeAnalysis,
     Selection,
+    select_in_one_pass,
     shared_grasping_control,
     wrench_stamping,
 )
@@ -106,6 +109,11 @@ def _check_override(
 
 def analyze(scene: Scene, characteristic_length: float | None = None) -> ModeAnalysis:
     """Contact rows, modes, cones and Φ_g of a scene (characteristic length overridable)."""
+    L = _characteristic_length(scene, characteristic_length)
+    return _analysis(scene, L, _geometry_key(scene, L))
+
+
+def _characteristic_length(scene: Scene, characteristic_length: float | None) -> float:
     _check_override(
         scene,
         "characteristic_length",
@@ -113,8 +121,11 @@ def analyze(scene: Scene, characteristic_length: float | None = None) -> ModeAna
         MIN_CHARACTERISTIC_LENGTH,
         MAX_CHARACTERISTIC_LENGTH,
     )
-    L = scene.characteristic_length if characteristic_length is None else characteristic_length
-    key = _geometry_key(scene, L)
+    return scene.characteristic_length if characteristic_length is None else characteristic_length
+
+
+def _analysis(scene: Scene, L: float, key: bytes) -> ModeAnalysis:
+    """:func:`analyze` of the scene whose geometry key is ``key``, kept in SCENE_ANALYSES."""
     a = SCENE_ANALYSES.get(key)
     if a is None:
         a = SCENE_ANALYSES[key] = ModeAnalysis(ModeSpace(ContactSystem.from_scene(scene, L)))
@@ -230,7 +241,21 @@ def select(
     """
     g = _goal(scene, goal)
     kf = _force_magnitude(scene, force_magnitude)
-    a = analyze(scene, characteristic_length)
+    L = _characteristic_length(scene, characteristic_length)
+    key = _geometry_key(scene, L)
+    if key not in SCENE_ANALYSES and key not in SEEN_ONCE and len(g.G) <= MAX_KERNEL_GOAL_ROWS:
+        # A geometry seen for the first time: one compiled pass that keeps nothing.
+        # Seen again, its analysis is built and kept (below), so that the requests
+        # after that reuse its modes and cones.
+        system = ContactSystem.from_scene(scene, L)
+        if system.rows_checked:  # else the checks of the path below raise
+            SEEN_ONCE[key] = None
+            while len(SEEN_ONCE) > GROUP_CACHE_SIZE:
+                with contextlib.suppress(KeyError):  # another thread dropped it first
+                    SEEN_ONCE.popitem(last=False)
+            G, b = _scaled_goal(g, system.characteristic_length)
+            return select_in_one_pass(system, G, b, kf, scene.name)
+    a = _analysis(scene, L, key)
     G, b = _scaled_goal(g, a.system.characteristic_length)
     return shared_grasping_control(a, G, b, kf, scene.name)
 

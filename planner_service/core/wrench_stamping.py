@@ -39,6 +39,7 @@ import numpy as np
 
 from planner_service.core import batch as _b
 from planner_service.core import force_choice as _fc
+from planner_service.core.algorithm1 import _select_pass
 from planner_service.core.cones import (
     TOL,
     AngularSet,
@@ -57,9 +58,11 @@ from planner_service.core.modes import (
     GROUP_CACHE_SIZE,
     GroupModes,
     ModeSpace,
+    _codes_to_strings,
+    _contiguous,
     cached_attribute,
 )
-from planner_service.core.scene import DEFAULT_FORCE_MAGNITUDE
+from planner_service.core.scene import DEFAULT_FORCE_MAGNITUDE, MAX_CONTACTS_PER_GROUP
 
 __all__ = [
     "ANGLE_TOL",
@@ -78,6 +81,7 @@ __all__ = [
     "force_projections",
     "goal_reachable",
     "scaled_goal",
+    "select_in_one_pass",
     "shared_grasping_control",
     "velocity_compatible",
     "wrench_stamping",
@@ -357,10 +361,12 @@ _ZERO_CONE = cone_from_generators(np.zeros((0, 3)))
 
 def clear_caches() -> None:
     """Forget the replan caches (:meth:`GroupModes.cached`, the analyses of their pairs
-    and the planner's analyses by scene geometry, :data:`SCENE_ANALYSES`)."""
+    and the planner's analyses by scene geometry, :data:`SCENE_ANALYSES`), and which
+    geometries were seen once (:data:`SEEN_ONCE`)."""
     _ANALYSIS_CACHE.clear()
     _GROUP_CACHE.clear()
     SCENE_ANALYSES.clear()
+    SEEN_ONCE.clear()
 
 
 # ModeAnalysis.arrays of a pair of groups (both from GroupModes.cached when the scene
@@ -371,6 +377,12 @@ _ANALYSIS_CACHE: OrderedDict[tuple[GroupModes, GroupModes], _b.Analysis] = Order
 #: pose, L), filled by :func:`planner_service.core.planner.analyze`: the same request
 #: again skips the contact rows and the group look-ups. Bounded like the group cache.
 SCENE_ANALYSES: OrderedDict[bytes, ModeAnalysis] = OrderedDict()
+
+#: Scene geometries (keys as in :data:`SCENE_ANALYSES`) that
+#: :func:`planner_service.core.planner.select` has met once and answered by
+#: :func:`select_in_one_pass`, which keeps no analysis; the next request on one of them
+#: builds and keeps its :class:`ModeAnalysis`. Bounded like the group cache.
+SEEN_ONCE: OrderedDict[bytes, None] = OrderedDict()
 
 
 def scaled_goal(
@@ -623,12 +635,34 @@ def _candidate(
     """The :class:`Candidate` of mode ``k`` from the kernels' stamps and choices of
     force (``choices`` may be ``None`` when no mode is pending)."""
     space = analysis.space
-    env, hand = space.env.modes, space.hand.modes
+    return _candidate_at(
+        space.env.modes,
+        space.hand.modes,
+        analysis.arrays.phi_g,
+        analysis.system.characteristic_length,
+        st,
+        choices,
+        k,
+        force_magnitude,
+    )
+
+
+def _candidate_at(
+    env: tuple[str, ...],
+    hand: tuple[str, ...],
+    phi_g_all: np.ndarray,
+    L: float,
+    st: _b.Stamps,
+    choices: _fc.ForceChoices | None,
+    k: int,
+    force_magnitude: float,
+) -> Candidate:
+    """:func:`_candidate` from the groups' mode strings, Φ_g of every mode and ``L``."""
     mode = env[k // len(hand)] + hand[k % len(hand)]  # ModeSpace.modes[k], without building them
     code = int(st.status[k])
     if code == _b.F_INFEASIBLE:
         return Candidate(mode, Status.F_INFEASIBLE, 0.0)
-    phi_g = float(analysis.arrays.phi_g[k])
+    phi_g = float(phi_g_all[k])
     if code == _b.PENDING:
         assert choices is not None
         code = int(choices.status[k])
@@ -636,7 +670,6 @@ def _candidate(
         return Candidate(mode, _KERNEL_STATUS[code], phi_g)
     n_av = int(st.n_av[k])
     n_af = 3 - n_av
-    L = analysis.system.characteristic_length
     eta: list[float]
     if n_af == 0:  # no competitor
         eta = []
@@ -705,12 +738,38 @@ def shared_grasping_control(
     """
     n = analysis.arrays.feasible.shape[0]
     st = _stamps(analysis, G, b, _all_asked(n))
+    choices = _choices(analysis, st) if (st.status == _b.PENDING).any() else None
+    space = analysis.space
+    return _selection(
+        space.env.modes,
+        space.hand.modes,
+        analysis.arrays.phi_g,
+        analysis.system.characteristic_length,
+        st,
+        choices,
+        force_magnitude,
+        scene,
+    )
+
+
+def _selection(
+    env: tuple[str, ...],
+    hand: tuple[str, ...],
+    phi_g_all: np.ndarray,
+    L: float,
+    st: _b.Stamps,
+    choices: _fc.ForceChoices | None,
+    force_magnitude: float,
+    scene: str,
+) -> Selection:
+    """Algorithm 1's :class:`Selection` from the kernels' stamps and choices of force:
+    only the pending and solved modes become candidates now, the others when
+    :attr:`Selection.candidates` is first read."""
     status = st.status
-    pending = status == _b.PENDING
-    choices = _choices(analysis, st) if pending.any() else None
+    n = status.shape[0]
     finished = {
-        k: _candidate(analysis, st, choices, k, force_magnitude)
-        for k in (pending | (status == _b.SOLUTION)).nonzero()[0].tolist()
+        k: _candidate_at(env, hand, phi_g_all, L, st, choices, k, force_magnitude)
+        for k in ((status == _b.PENDING) | (status == _b.SOLUTION)).nonzero()[0].tolist()
     }
     # The best: first in the order of _sort_candidates among the solutions with Ψ > 0
     # (decreasing Ψ, then decreasing Φ_g, then mode order), found among the few
@@ -731,13 +790,81 @@ def shared_grasping_control(
             if c.status == Status.SOLUTION:
                 solution[k] = True
                 psi[k] = c.psi
-        phi_g = np.where(status == _b.F_INFEASIBLE, 0.0, analysis.arrays.phi_g)
+        phi_g = np.where(status == _b.F_INFEASIBLE, 0.0, phi_g_all)
         # Solutions by decreasing Ψ, then the others by decreasing Φ_g, ties in mode
         # order (the order of _sort_candidates; lexsort is stable, its last key is the first).
         order = np.lexsort((np.arange(n), -phi_g, -psi, ~solution)).tolist()
         return tuple(
-            finished[k] if k in finished else _candidate(analysis, st, choices, k, force_magnitude)
+            finished[k]
+            if k in finished
+            else _candidate_at(env, hand, phi_g_all, L, st, choices, k, force_magnitude)
             for k in order
         )
 
     return Selection._lazy(scene, best, build)
+
+
+#: ``Stamps.compatible`` of a one-pass selection: the choice of force's first pass
+#: used it inside the call, nothing after it reads it.
+_NO_COMPATIBLE = np.zeros(0, np.int64)
+
+
+def select_in_one_pass(
+    system: ContactSystem,
+    G: np.ndarray,
+    b: np.ndarray,
+    force_magnitude: float = DEFAULT_FORCE_MAGNITUDE,
+    scene: str = "",
+) -> Selection:
+    """Algorithm 1 on a contact system seen for the first time: the answer of
+    :func:`shared_grasping_control` (the same bits) from one compiled call
+    (:func:`planner_service.core.algorithm1._select_pass`) and the choice of force's
+    last passes, keeping nothing for a later request (no group or analysis cache entry).
+
+    ``system`` must have its rows checked (:attr:`ContactSystem.rows_checked`) and the
+    scaled goal at most :data:`~planner_service.core.batch.MAX_KERNEL_GOAL_ROWS` rows.
+    """
+    (
+        env_codes,
+        hand_codes,
+        phi_g,
+        status,
+        n_av,
+        R_a,
+        omega_av,
+        compatible_offsets,
+        offsets,
+        kinds,
+        vectors,
+        has_hint,
+    ) = _select_pass(
+        _contiguous(system.env_normal),
+        _contiguous(system.env_tangent),
+        _contiguous(system.env_edges, (-1, 2, 3)),
+        _contiguous(system.hand_normal),
+        _contiguous(system.hand_tangent),
+        _contiguous(system.hand_edges, (-1, 2, 3)),
+        np.ascontiguousarray(G, dtype=float).reshape(-1, 6),
+        np.ascontiguousarray(b, dtype=float).reshape(-1),
+        MAX_CONTACTS_PER_GROUP,
+        TOL,
+        RANK_TOL,
+        EIGEN_TOL,
+        ZERO_VELOCITY_TOL,
+    )
+    st = _b.Stamps(status, n_av, R_a, omega_av, _NO_COMPATIBLE, compatible_offsets)
+    choices = None
+    if (status == _b.PENDING).any():
+        choices = _fc.finish_choices(
+            status, n_av, compatible_offsets, offsets, kinds, vectors, has_hint, TOL, ANGLE_TOL
+        )
+    return _selection(
+        _codes_to_strings(env_codes),
+        _codes_to_strings(hand_codes),
+        phi_g,
+        system.characteristic_length,
+        st,
+        choices,
+        force_magnitude,
+        scene,
+    )
