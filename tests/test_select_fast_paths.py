@@ -239,3 +239,20 @@ def test_first_second_and_later_requests_plan_the_same(name):
         docs.append(_hex(fresh.to_dict()))
         assert docs[0] == docs[1] == docs[2] == docs[3]
         assert (first.best is None) == (fresh.best is None)
+
+
+def test_warm_up_loads_both_paths_of_algorithm_1():
+    # A long-running planner warms up before its first request: the one compiled pass
+    # (a geometry seen first) and the kernel-by-kernel path (a kept analysis) both ran,
+    # so neither is loaded inside a control period.
+    from planner_service.core import _jit, batch, wrench_stamping
+    from planner_service.core.local import LocalPlanner
+
+    clear_caches()
+    LocalPlanner().warm_up()
+    if _jit._POLICY == "off":  # PLANNER_SERVICE_JIT=off: nothing to load
+        assert not _jit.is_compiled()
+        return
+    assert _jit.is_compiled()
+    assert wrench_stamping._select_pass.signatures  # the one pass, compiled
+    assert batch._stamp_modes_flat.signatures  # the kernel-by-kernel path

@@ -173,15 +173,22 @@ class LocalPlanner:
         return _planner.mode_table(as_scene(scene))
 
     def warm_up(self) -> float:
-        """Switch to the compiled kernels and plan once on a bundled example, so that
-        they are loaded before the first request; returns seconds taken."""
+        """Switch to the compiled kernels and plan on a bundled example, so that they
+        are loaded before the first request; returns seconds taken.
+
+        Both of Algorithm 1's paths are loaded: the one compiled pass of a geometry
+        seen for the first time, and the kernel-by-kernel path with a kept analysis
+        (:func:`planner_service.core.planner.select`).
+        """
         t0 = time.perf_counter()
         compile_kernels()  # a long-running planner: never run the kernels interpreted
         names = example_names()
         scene = load_scene(WARM_UP_SCENE if WARM_UP_SCENE in names else names[0])
-        self.modes(scene)
         if scene.goal is not None:
-            self.plan(scene)
+            self.plan(scene)  # new geometry (unless planned before): the one pass
+        self.modes(scene)  # keeps the scene's analysis
+        if scene.goal is not None:
+            self.plan(scene)  # on the kept analysis
         return time.perf_counter() - t0
 
     def close(self) -> None:
