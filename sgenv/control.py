@@ -56,7 +56,7 @@ pure velocity and pure force controls.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -136,9 +136,9 @@ class HybridForceVelocityController:
         tau = self.gains.sensor_time_constant
         self._alpha = 1.0 if tau == 0 else self.dt / (tau + self.dt)  # low-pass blend per step
         self._filtered: list[float] | None = None
-        self._cached_command: Hfvc | None = None
-        self._rows: tuple[tuple[float, ...], ...] = ()
-        self._targets: tuple[float, ...] = ()
+        self._cached_command: Hfvc | None = None  # the command of self._law
+        self._law_gains: ControlGains | None = None  # the gains of self._law
+        self._law: Callable[[Sequence[float]], tuple[float, float, float]] = self._no_law
 
     @classmethod
     def for_sim(
@@ -146,6 +146,10 @@ class HybridForceVelocityController:
     ) -> HybridForceVelocityController:
         """Controller matching a simulator's L and time step."""
         return cls(sim.characteristic_length, sim.time_step, gains)
+
+    @staticmethod
+    def _no_law(measured_wrench: Sequence[float]) -> tuple[float, float, float]:
+        raise AssertionError("update() sets the law before calling it")
 
     def reset(self) -> None:
         """Forget the filter state (the next reading initializes it)."""
@@ -173,51 +177,66 @@ class HybridForceVelocityController:
         tuple of float
             (vx, vy, w) in m/s and rad/s.
         """
-        fx, fy, tau = measured_wrench  # plain unpacking, no generator: this runs every step
-        fx, fy, tau = float(fx), float(fy), float(tau)
-        if self._filtered is None:
-            self._filtered = [fx, fy, tau]
-        else:
-            k, flt = self._alpha, self._filtered
-            flt[0] += k * (fx - flt[0])
-            flt[1] += k * (fy - flt[1])
-            flt[2] += k * (tau - flt[2])
-        if command is not self._cached_command:
-            self._cached_command = command
-            self._rows = tuple(tuple(float(v) for v in row) for row in command.R_a)
-            eta = [float(v) for v in command.eta_af]
-            turn = self.gains.force_direction_error
-            if turn and len(eta) >= 2:  # ControlGains.force_direction_error
-                c, s = math.cos(turn), math.sin(turn)
-                eta[0], eta[1] = c * eta[0] - s * eta[1], s * eta[0] + c * eta[1]
-            self._targets = tuple(eta) + tuple(float(v) for v in command.omega_av)
-        rows, n_af = self._rows, command.n_af
-        u = list(self._targets)  # [eta_af (becomes u_f); omega_av]
-        if n_af:
-            gx, gy, gt = (
-                self._filtered[0],
-                self._filtered[1],
-                self._filtered[2] / self.L,
-            )  # scaled wrench
-            kf = self.gains.force_gain
-            norm2 = 0.0
-            for i in range(n_af):
-                r = rows[i]
-                u[i] = kf * (u[i] - (r[0] * gx + r[1] * gy + r[2] * gt))
-                norm2 += u[i] * u[i]
-            limit = self.gains.max_force_speed
-            if norm2 > limit * limit:
-                shrink = limit / math.sqrt(norm2)
-                for i in range(n_af):
-                    u[i] *= shrink
-        # scaled twist R_a^T u, then unscale the rotation (L w -> w)
-        vx = vy = vw = 0.0
-        for i in range(3):
-            r, ui = rows[i], u[i]
-            vx += r[0] * ui
-            vy += r[1] * ui
-            vw += r[2] * ui
-        return (vx, vy, vw / self.L)
+        if command is not self._cached_command or self.gains is not self._law_gains:
+            self._law = self.law(command)
+            self._cached_command, self._law_gains = command, self.gains
+        return self._law(measured_wrench)
+
+    def law(self, command: Hfvc) -> Callable[[Sequence[float]], tuple[float, float, float]]:
+        """:meth:`update` for one command: ``law(measured_wrench)`` is ``update(command, measured_wrench)``.
+
+        The command's rows, targets and the gains are read once (plain floats); the
+        returned function updates this controller's low-pass state like :meth:`update`.
+        """
+        gains = self.gains
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = (
+            tuple(float(v) for v in row) for row in command.R_a
+        )
+        eta = [float(v) for v in command.eta_af]
+        turn = gains.force_direction_error
+        if turn and len(eta) >= 2:  # ControlGains.force_direction_error
+            c, s = math.cos(turn), math.sin(turn)
+            eta[0], eta[1] = c * eta[0] - s * eta[1], s * eta[0] + c * eta[1]
+        t0, t1, t2 = (*eta, *(float(v) for v in command.omega_av))  # [eta_af; omega_av]
+        n_af, L, alpha = command.n_af, self.L, self._alpha
+        kf, limit = gains.force_gain, gains.max_force_speed
+        sqrt = math.sqrt
+
+        def law(measured_wrench: Sequence[float]) -> tuple[float, float, float]:
+            fx, fy, tau = measured_wrench  # plain unpacking, no generator: this runs every step
+            fx, fy, tau = float(fx), float(fy), float(tau)
+            flt = self._filtered
+            if flt is None:
+                self._filtered = flt = [fx, fy, tau]
+            else:
+                flt[0] += alpha * (fx - flt[0])
+                flt[1] += alpha * (fy - flt[1])
+                flt[2] += alpha * (tau - flt[2])
+            u0, u1, u2 = t0, t1, t2  # u_f (from eta_af) then omega_av
+            if n_af:
+                gx, gy, gt = flt[0], flt[1], flt[2] / L  # scaled wrench
+                u0 = kf * (u0 - (r00 * gx + r01 * gy + r02 * gt))
+                norm2 = 0.0 + u0 * u0
+                if n_af > 1:
+                    u1 = kf * (u1 - (r10 * gx + r11 * gy + r12 * gt))
+                    norm2 += u1 * u1
+                    if n_af > 2:
+                        u2 = kf * (u2 - (r20 * gx + r21 * gy + r22 * gt))
+                        norm2 += u2 * u2
+                if norm2 > limit * limit:
+                    shrink = limit / sqrt(norm2)
+                    u0 *= shrink
+                    if n_af > 1:
+                        u1 *= shrink
+                        if n_af > 2:
+                            u2 *= shrink
+            # scaled twist R_a^T u (summed from 0.0 in row order), then unscale L w -> w
+            vx = 0.0 + r00 * u0 + r10 * u1 + r20 * u2
+            vy = 0.0 + r01 * u0 + r11 * u1 + r21 * u2
+            vw = 0.0 + r02 * u0 + r12 * u1 + r22 * u2
+            return (vx, vy, vw / L)
+
+        return law
 
 
 def execute(
@@ -242,8 +261,7 @@ def execute(
     steps = max(1, int(round(period / sim.time_step)))
     step, update, wrench = sim.step, controller.update, sim.hand_wrench_tuple  # bound once
     if record is None:
-        for _ in range(steps):
-            step(update(command, wrench()))
+        sim.hold(controller.law(command), steps)  # the loop below in one call, to the bit
         return sim.state()
     for _ in range(steps):
         step(update(command, wrench()))

@@ -225,6 +225,10 @@ def parse_action(action: Any, characteristic_length: float) -> Hfvc:
     ValueError
         ``"action.<field>: <problem>"`` (one line).
     """
+    plain = _plain_action(action)  # what Hfvc.to_action gives, checked with plain floats
+    if plain is not None:
+        R, n_af, omega, eta = plain
+        return _hfvc_of(R, n_af, omega, eta, characteristic_length)
     if not isinstance(action, Mapping):
         raise ValueError(
             f"action: expected a dict with keys {', '.join(ACTION_KEYS)}, got {type(action).__name__}"
@@ -259,6 +263,55 @@ def parse_action(action: Any, characteristic_length: float) -> Hfvc:
         )
     if np.abs(eta).max() > MAX_FORCE:
         raise ValueError(f"action.eta_af: |value| must be <= {MAX_FORCE:g} N, got {eta.tolist()}")
+    return _hfvc_of(R, n_af, omega, eta, characteristic_length)
+
+
+def _plain_action(action: Any) -> tuple[np.ndarray, int, np.ndarray, np.ndarray] | None:
+    """The fields of a valid action in :meth:`Hfvc.to_action`'s exact form, else None.
+
+    A dict of the four keys, float64 arrays of the shapes and an int ``n_af``, whose
+    entries pass :func:`parse_action`'s bounds (compared as plain floats: NaN and inf
+    fail them); anything else (None) goes through :func:`parse_action`'s checks,
+    which also word the errors.
+    """
+    if type(action) is not dict or len(action) != len(ACTION_KEYS):
+        return None
+    try:
+        R, n_af, omega, eta = (action[key] for key in ACTION_KEYS)
+    except KeyError:
+        return None
+    if not (
+        type(n_af) is int
+        and 0 <= n_af <= 3
+        and type(R) is np.ndarray
+        and R.dtype == np.float64
+        and R.shape == (3, 3)
+        and type(omega) is np.ndarray
+        and omega.dtype == np.float64
+        and omega.shape == (3,)
+        and type(eta) is np.ndarray
+        and eta.dtype == np.float64
+        and eta.shape == (3,)
+    ):
+        return None
+    (r0, r1, r2), w, f = R.tolist(), omega.tolist(), eta.tolist()
+    top, speed, force = 1.0 + 1e-9, MAX_SCALED_SPEED, MAX_FORCE
+    for v in (*r0, *r1, *r2):
+        if not -top <= v <= top:
+            return None
+    for v in w:
+        if not -speed <= v <= speed:
+            return None
+    for v in f:
+        if not -force <= v <= force:
+            return None
+    return R, n_af, omega, eta
+
+
+def _hfvc_of(
+    R: np.ndarray, n_af: int, omega: np.ndarray, eta: np.ndarray, characteristic_length: float
+) -> Hfvc:
+    """The Hfvc of a checked action (:func:`parse_action`); R_a made orthonormal if need be."""
     if float(np.abs(R @ R.T - _EYE3).max()) > _ORTHONORMAL_AS_IS:
         u, s, vt = np.linalg.svd(R)
         if s[-1] < _MIN_SINGULAR_VALUE:
@@ -565,12 +618,18 @@ class SharedGraspEnv(gym.Env):
         steps = max(1, int(round(self.control_period / self.sim.time_step)))
         nx, ny = float(n[0]), float(n[1])
         start, force, reached = self.sim.time, 0.0, False
+        law, readings = self.controller.law(command), []
+
+        def pressing(wrench: tuple[float, float, float]) -> tuple[float, float, float]:
+            readings.append(wrench)  # the reading before each step
+            return law(wrench)
+
         while self.sim.time - start < self.preload.max_duration - 1e-9:
+            readings.clear()
+            self.sim.hold(pressing, steps)
+            readings.append(self.sim.hand_wrench_tuple())
             normal = 0.0
-            for _ in range(steps):
-                wrench = self.sim.hand_wrench_tuple()
-                self.sim.step(self.controller.update(command, wrench))
-                fx, fy, _ = self.sim.hand_wrench_tuple()
+            for fx, fy, _ in readings[1:]:  # the reading after each step
                 normal += fx * nx + fy * ny
             force = normal / steps
             if abs(force - target) <= PRELOAD_TOLERANCE * target:

@@ -350,8 +350,13 @@ class ContactModel:
         )
         return self._ordered(env) + self._ordered(hand)
 
+    @functools.cached_property
+    def _rank(self) -> dict[str, int]:
+        """Each initial name's place in the mode string (read by every detection)."""
+        return {name: i for i, name in enumerate(self.initial_names)}
+
     def _ordered(self, contacts: list[NamedContact]) -> tuple[NamedContact, ...]:
-        rank = {name: i for i, name in enumerate(self.initial_names)}
+        rank = self._rank
         first = sorted((c for c in contacts if c.name in rank), key=lambda c: rank[c.name])
         rest = sorted((c for c in contacts if c.name not in rank), key=lambda c: c.name)
         return tuple(first + rest)

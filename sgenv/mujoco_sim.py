@@ -39,11 +39,12 @@ its table. A contact sensor per table-corner pair puts its normal force ``N`` in
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
 import mujoco
 
+from planner_service.core.planar import SERIES_ANGLE
 from sgenv.physics import HAND, RawContact, WorldSpec
 
 if TYPE_CHECKING:  # sgenv.sim imports this module
@@ -472,6 +473,88 @@ class MujocoWorld:
                 row[0], row[2], row[4] = wrench
             self._mj_step(model, data)
         self._push = (0.0, 0.0, 0.0)
+
+    def hold(
+        self,
+        law: Callable[[tuple[float, float, float]], Sequence[float]],
+        reference: list[float],
+        dt: float,
+        steps: int,
+        reading: tuple[float, float, float] | None,
+    ) -> tuple[int, tuple[float, float, float] | None]:
+        """``steps`` control steps in one loop (:meth:`sgenv.sim.SharedGraspSim.hold`).
+
+        Each step is, with the same arithmetic, the simulator's: ``law`` of the wrist
+        reading (:meth:`wrist_wrench`; ``reading`` for the first step if given), the
+        hand reference ``reference`` (x, y, angle; updated in place) moved by the
+        twist for ``dt`` (:func:`planner_service.core.planar.integrate_body_twist`,
+        written out), :meth:`command_hand` of it and :meth:`step`. The bindings and
+        constants are read once: this loop is the env's hot path
+        (tests/test_mujoco.py checks it against those calls, to the bit).
+
+        Returns
+        -------
+        tuple
+            The steps done and None, or, when ``law`` returned a twist that is not
+            finite (that step not done), the steps before it and that twist.
+        """
+        x, y, a = reference
+        hand_q, hand_f, hand_v = self._hand_q, self._hand_f, self._hand_v
+        k, m, inertia, wdt = self._kp_rate, self._hand_mass, self._hand_inertia, self._dt
+        model, data, mj_step = self.model, self.data, self._mj_step
+        row, sliding = self._object_xfrc, self._sliding_friction if self._corners else None
+        rate, last, applied, push = self._rate, self._last_rate, self._wrench, self._push
+        cos, sin, series = math.cos, math.sin, SERIES_ANGLE
+        bad: tuple[float, float, float] | None = None
+        target: tuple[float, ...] | None = None
+        done = 0
+        for done in range(steps):  # noqa: B007 (done counts the steps on the way out)
+            hx, hy, ha = hand_q.tolist()
+            if reading is None:  # wrist_wrench()
+                fcx, fcy, tcz = hand_f.tolist()
+                (r0, r1, r2), (l0, l1, l2) = rate, last
+                fx = m * (r0 - l0) / wdt - fcx
+                fy = m * (r1 - l1) / wdt - fcy
+                tau = inertia * (r2 - l2) / wdt - tcz
+                c, s = cos(ha), sin(ha)
+                reading = (c * fx + s * fy, -s * fx + c * fy, tau)
+            vx, vy, w = law(reading)
+            if (vx - vx) + (vy - vy) + (w - w) != 0.0:  # NaN or inf (finite: 0.0)
+                bad = (vx, vy, w)
+                break
+            # integrate_body_twist(x, y, a, vx, vy, w, dt), term for term
+            phi = w * dt
+            if abs(phi) < series:
+                p, q = dt * (1.0 - phi * phi / 6.0), dt * phi / 2.0
+            else:
+                p, q = sin(phi) / w, (1.0 - cos(phi)) / w
+            lx, ly = p * vx - q * vy, q * vx + p * vy
+            c, s = cos(a), sin(a)
+            nx, ny, na = x + c * lx - s * ly, y + s * lx + c * ly, a + phi
+            # command_hand((x, y, a), twist rate) and step()
+            tvx, tvy, tw = (nx - x) / dt, (ny - y) / dt, (na - a) / dt
+            r0, r1, r2 = new = (tvx + k * (x - hx), tvy + k * (y - hy), tw + k * (a - ha))
+            last, rate = rate, new
+            push_x, push_y, push_tau = push
+            for _ in range(SUBSTEPS):
+                hand_v[0], hand_v[1], hand_v[2] = r0, r1, r2
+                fx, fy, tau = sliding() if sliding is not None else (0.0, 0.0, 0.0)
+                wrench = (push_x + fx, push_y + fy, -(push_tau + tau))
+                if wrench != applied:
+                    applied = wrench
+                    row[0], row[2], row[4] = wrench
+                mj_step(model, data)
+            push = (0.0, 0.0, 0.0)  # push_object acts for one step
+            target = (x, y, a, tvx, tvy, tw)
+            x, y, a = nx, ny, na
+            reading = None
+        else:
+            done = steps
+        if target is not None:  # the last step's command_hand and push
+            self._target, self._push = target, push
+        self._rate, self._last_rate, self._wrench = rate, last, applied
+        reference[0], reference[1], reference[2] = x, y, a
+        return done, bad
 
     def joint_states(self) -> tuple[float, ...]:
         """Hand and object joint positions and velocities (plain floats)."""

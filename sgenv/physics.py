@@ -139,6 +139,11 @@ class PhysicsWorld(Protocol):
 
     The hand is a stiff, position-controlled robot: :meth:`command_hand` sets the
     reference it tracks (pose and velocity in W); the object is free in the plane.
+
+    A world may also have a ``hold`` method that runs a whole control period of
+    controller, hand reference and steps in one loop, to the bit what the calls above
+    give (:meth:`sgenv.mujoco_sim.MujocoWorld.hold`, used by
+    :meth:`sgenv.sim.SharedGraspSim.hold`); without one the simulator makes the calls.
     """
 
     engine: str

@@ -101,7 +101,7 @@ from __future__ import annotations
 
 import collections
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
@@ -109,7 +109,7 @@ import msgspec
 import numpy as np
 
 from planner_service.core.errors import SettingsError, check_dataclass
-from planner_service.core.planar import cross, integrate_body_twist, rotation, z_cross
+from planner_service.core.planar import cross, integrate_body_twist, rotation
 from planner_service.core.scene import Scene, SceneError, check_contacts_on_object, load_scene
 from sgenv.bullet import BulletClient
 from sgenv.bullet_world import _LINK as _LINK  # re-exported: sgenv.render
@@ -910,6 +910,44 @@ class SharedGraspSim:
         if self._delay:  # every step's true reading, for the delayed sensor
             self._history.append(self._true_wrench())
 
+    def hold(
+        self, law: Callable[[tuple[float, float, float]], Sequence[float]], steps: int
+    ) -> None:
+        """``steps`` times ``step(law(hand_wrench_tuple()))`` (:func:`sgenv.control.execute`).
+
+        The same arithmetic as those calls, so the same trajectory to the bit. Without
+        a disturbance, noise or a turned, biased or delayed sensor a reading is the
+        world's wrist wrench of the step (0 before the first step), and a world with
+        a ``hold`` method of its own (:meth:`sgenv.mujoco_sim.MujocoWorld.hold`) runs
+        the whole loop.
+
+        Raises
+        ------
+        ValueError
+            As :meth:`step`, if ``law`` returns a twist that is not finite.
+        """
+        world_hold = getattr(self._world, "hold", None)
+        if (
+            world_hold is None
+            or self._push
+            or self._delay
+            or self._turned
+            or self._biased
+            or self._noisy
+        ):
+            step, wrench = self.step, self.hand_wrench_tuple
+            for _ in range(steps):
+                step(law(wrench()))
+            return
+        n = self._steps
+        # the reading of this step (hand_wrench_tuple's): cached, 0 before the first step
+        reading = self._wrench if self._wrench_step == n else (0.0, 0.0, 0.0) if not n else None
+        done, bad = world_hold(law, self._reference, self.config.time_step, steps, reading)
+        self._steps = n + done
+        self._wrench_step = -1  # the next reading is the world's of the step
+        if bad is not None:
+            raise ValueError(f"hand_twist must be finite, got {list(bad)}")
+
     @property
     def hand_reference(self) -> np.ndarray:
         """The commanded (integrated) hand pose (x, y, angle) in W."""
@@ -966,8 +1004,8 @@ class SharedGraspSim:
 
         # the contacts of the moment from the exact geometry (sgenv.geometry, MEASURE_GAP):
         # every point of the engine goes to the nearest of them on its body pair
-        named = self._contact_model.detect(oq, hq, MEASURE_GAP)
-        predicted = [(float(c.position[0]), float(c.position[1])) for c in named]
+        named = self._contact_model.detect((ox, oy, oa), (hx, hy, ha), MEASURE_GAP)
+        predicted = [c.position for c in named]  # (x, y) floats
         n_c = len(named)
         # every point of a table slab or the hand goes to the nearest contact of the moment
         candidates_of: dict[int, list[int]] = {k: [] for k in range(len(self._surfaces))}
@@ -1053,8 +1091,7 @@ class SharedGraspSim:
         # the initial scene's contacts (fixed order and length): their features' states, or
         # separated at the feature's predicted location once it left the contact of the moment
         by_name = {ct.name: ct for ct in moment}
-        obj_pose = _Pose2(ox, oy, oa)  # = _Pose2.from_array(oq), without the round trip
-        hand_pose = _Pose2(hx, hy, ha)
+        poses: tuple[_Pose2, _Pose2] | None = None  # object's and hand's, for a separated contact
         contacts = []
         for spec, name in zip(self._specs, self._initial_names, strict=True):
             ct = by_name.get(name)
@@ -1073,20 +1110,24 @@ class SharedGraspSim:
                     )
                 )
                 continue
-            position = (hand_pose if spec.on_hand else obj_pose).apply(spec.local)
+            if poses is None:  # = _Pose2.from_array(oq), without the round trip
+                poses = (_Pose2(ox, oy, oa), _Pose2(hx, hy, ha))
+            position = poses[1 if spec.on_hand else 0].apply(spec.local)
             normal = self._nominal_normal(spec, hq)
-            t_l = np.array([-normal[1], normal[0]])
-            v_obj = odq[:2] + z_cross(position - oq[:2], odq[2])
-            v_other = (
-                hdq[:2] + z_cross(position - hq[:2], hdq[2]) if spec.pair == "hand" else np.zeros(2)
-            )
+            (px, py), (nx, ny) = position.tolist(), normal.tolist()
+            t_l = np.array([-ny, nx])
+            # v_obj - v_other: odq[:2] + z_cross(position - oq[:2], odq[2]) minus the hand
+            # point's (or zeros), z_cross's products as floats; the dot with t_l numpy's
+            dvx, dvy = ovx + -ow * (py - oy), ovy + ow * (px - ox)
+            if spec.pair == "hand":
+                dvx, dvy = dvx - (hvx + -hw * (py - hy)), dvy - (hvy + hw * (px - hx))
             contacts.append(
                 ContactState(
                     name=spec.name,
                     mode="s",
                     normal_force=0.0,
                     tangential_force=0.0,
-                    sliding_speed=float((v_obj - v_other) @ t_l),
+                    sliding_speed=float(np.array([dvx, dvy]) @ t_l),
                     position=position,
                     normal=normal,
                     penetration=0.0,
@@ -1095,12 +1136,12 @@ class SharedGraspSim:
             )
         return SimState(
             time=self.time,
-            hand_pose=hq.copy(),
-            hand_velocity=hdq.copy(),
+            hand_pose=hq,  # made above for this state alone (only read there): no copies
+            hand_velocity=hdq,
             hand_twist=hand_twist,
             hand_wrench=wrench,
-            object_pose=oq.copy(),
-            object_velocity=odq.copy(),
+            object_pose=oq,
+            object_velocity=odq,
             object_twist=object_twist,
             contacts=tuple(contacts),
             mode="".join(ct.mode for ct in contacts),

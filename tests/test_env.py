@@ -179,6 +179,41 @@ def test_bad_actions_name_the_field(edit, field):
     env.close()
 
 
+def _same_hfvc(a: Hfvc, b: Hfvc) -> bool:
+    return a.n_af == b.n_af and all(
+        np.array_equal(getattr(a, f), getattr(b, f)) and getattr(a, f).dtype == getattr(b, f).dtype
+        for f in ("R_a", "velocity_rows", "omega_av", "force_rows", "eta_af")
+    )
+
+
+@pytest.mark.parametrize("n_af", [0, 1, 2, 3])
+def test_an_action_as_lists_parses_to_the_same_hfvc_as_its_arrays(n_af):
+    # to_action's float64 arrays take parse_action's plain-float checks, the same action
+    # as lists (or a float n_af) the array checks: the same HFVC to the bit
+    theta = 0.3 + n_af
+    c, s = math.cos(theta), math.sin(theta)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])[
+        [2, 0, 1] if n_af == 2 else [0, 1, 2]
+    ]
+    targets = np.array([0.07, -0.02, 0.03])
+    hfvc = Hfvc.from_scaled(R, n_af, targets[: 3 - n_af], 9.0 * targets[:n_af] / 0.07, L)
+    action = hfvc.to_action()
+    as_lists = {
+        k: (v.tolist() if isinstance(v, np.ndarray) else float(v)) for k, v in action.items()
+    }
+    assert _same_hfvc(parse_action(action, L), parse_action(as_lists, L))
+    # the bounds are the same in both: |eta| = MAX_FORCE passes, one ulp more fails
+    from sgenv.env import MAX_FORCE
+
+    if n_af:
+        action["eta_af"][0] = as_lists["eta_af"][0] = -MAX_FORCE
+        assert _same_hfvc(parse_action(action, L), parse_action(as_lists, L))
+        action["eta_af"][0] = as_lists["eta_af"][0] = -math.nextafter(MAX_FORCE, math.inf)
+        for form in (action, as_lists):
+            with pytest.raises(ValueError, match=r"^action\.eta_af: "):
+                parse_action(form, L)
+
+
 def test_planner_hfvc_round_trips_through_the_padded_action():
     best = select(load_scene("cube-palm")).best
     action = action_from_hfvc(best.hfvc)

@@ -346,3 +346,98 @@ def test_trials_on_mujoco_draw_what_pybullet_draws():
     bad = runner.invoke(app, ["trials", "pivot-slide", "--engine", "ode"])
     assert bad.exit_code == 2
     assert "--engine: must be pybullet or mujoco, got 'ode'" in bad.output
+
+
+# --------------------------------------------------------------- the fast loop
+# SharedGraspSim.hold (MujocoWorld.hold on MuJoCo) must be, to the bit, the loop of
+# the public calls it replaces: step(update(command, hand_wrench_tuple())) per step.
+
+
+def _commands(L: float) -> list:
+    """Press the cube onto the table, press and slide it (its table corners slide: the
+    explicit friction acts), press while turning, and lift off (a pure velocity)."""
+    from sgenv.control import Hfvc
+
+    # force row along the palm's normal into the cube, (0, -1) in H; velocity rows
+    # along H's x and the rotation
+    R = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    return [
+        Hfvc.from_scaled(R, 1, np.array([0.0, 0.0]), np.array([15.0]), L),
+        Hfvc.from_scaled(R, 1, np.array([0.1, 0.0]), np.array([15.0]), L),
+        Hfvc.from_scaled(R, 1, np.array([-0.05, 0.05]), np.array([12.0]), L),
+        Hfvc.velocity([0.0, 0.2, 0.0], L),
+    ]
+
+
+def _trajectory(engine: str, fast: bool, disturbance: SimDisturbance | None = None) -> list:
+    """Per control period the joint states, the wrist reading, the realized modes and
+    forces of cube-palm under _commands, stepped with hold or with the per-step calls."""
+    from sgenv.control import HybridForceVelocityController
+
+    sim = SharedGraspSim(
+        load_scene("cube-palm"), SimConfig(engine=engine), seed=3, disturbance=disturbance
+    )
+    ctl = HybridForceVelocityController.for_sim(sim)
+    sim.reset(seed=3)
+    out: list = []
+    explicit = 0  # periods that ended with explicit sliding friction (MuJoCo)
+    for command in _commands(sim.characteristic_length):
+        for _ in range(8):
+            if fast:
+                sim.hold(ctl.law(command), 20)
+            else:
+                for _ in range(20):
+                    sim.step(ctl.update(command, sim.hand_wrench_tuple()))
+            state = sim.state()
+            explicit += bool(getattr(sim.world, "_explicit", None))
+            out.append(
+                (
+                    sim.world.joint_states(),
+                    state.hand_wrench.tolist(),
+                    state.mode,
+                    [(c.name, c.mode, c.normal_force, c.tangential_force) for c in state.contacts],
+                    sim.hand_reference.tolist(),
+                    sim.time,
+                )
+            )
+    sim.close()
+    out.append(explicit)
+    return out
+
+
+@pytest.mark.parametrize("engine", ["mujoco", "pybullet"])
+def test_hold_is_the_per_step_loop_to_the_bit(engine):
+    fast, slow = _trajectory(engine, True), _trajectory(engine, False)
+    assert fast == slow  # every float equal (==, no tolerance)
+    modes = "".join(entry[2] for entry in slow[:-1])
+    assert "l" in modes or "r" in modes  # the slide was exercised
+    if engine == "mujoco":
+        assert slow[-1] > 0  # and with it the explicit sliding friction
+
+
+def test_hold_with_a_biased_sensor_and_a_push_is_the_per_step_loop():
+    # the general path of hold (a disturbance: the push and the bias of every step)
+    disturbance = SimDisturbance(external_wrench=(0.3, 0.0, 0.0), sensor_bias=(0.5, 0.0, 0.0))
+    assert _trajectory("mujoco", True, disturbance) == _trajectory("mujoco", False, disturbance)
+
+
+def test_hold_stops_at_a_non_finite_twist_like_step():
+    sim = SharedGraspSim(load_scene("cube-palm"), MUJOCO)
+    calls = []
+
+    def law(wrench):
+        calls.append(wrench)
+        return (math.nan, 0.0, 0.0) if len(calls) == 4 else (0.0, 0.01, 0.0)
+
+    with pytest.raises(ValueError, match="hand_twist must be finite"):
+        sim.hold(law, 20)
+    # three steps done, as three calls of step() before the one that raises
+    assert sim.time == pytest.approx(3 * sim.time_step, abs=1e-15)
+    other = SharedGraspSim(load_scene("cube-palm"), MUJOCO)
+    for _ in range(3):
+        other.step((0.0, 0.01, 0.0))
+    with pytest.raises(ValueError, match="hand_twist must be finite"):
+        other.step((math.nan, 0.0, 0.0))
+    assert sim.hand_reference.tolist() == other.hand_reference.tolist()
+    assert sim.world.joint_states() == other.world.joint_states()
+    assert sim.hand_wrench_tuple() == other.hand_wrench_tuple()
