@@ -256,3 +256,26 @@ def test_warm_up_loads_both_paths_of_algorithm_1():
     assert _jit.is_compiled()
     assert wrench_stamping._select_pass.signatures  # the one pass, compiled
     assert batch._stamp_modes_flat.signatures  # the kernel-by-kernel path
+
+
+def test_candidates_made_without_init_are_those_init_makes():
+    # Algorithm 1 makes its candidates by writing the fields straight into the object
+    # (_new_candidate): the same fields, repr, document and pickle as Candidate(...).
+    import pickle
+
+    from planner_service.core.wrench_stamping import Candidate, Status, _new_candidate
+
+    hfvc = Hfvc.from_scaled(np.eye(3), 1, [0.1, 0.0], [-15.0], 0.1)
+    for args in (
+        ("ssff", Status.F_INFEASIBLE, 0.0),
+        ("sfff", Status.GOAL_UNREACHABLE, 0.07),
+        ("slff", Status.SOLUTION, 0.069, math.inf, 0.069, hfvc),
+    ):
+        made, init = _new_candidate(*args), Candidate(*args)
+        assert type(made) is Candidate
+        assert made.__dict__ == init.__dict__
+        assert repr(made) == repr(init)
+        assert made.to_dict() == init.to_dict()
+        assert pickle.loads(pickle.dumps(made)).to_dict() == init.to_dict()
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            made.psi = 1.0  # type: ignore[misc]

@@ -607,6 +607,38 @@ _KERNEL_STATUS = (
 )
 
 
+def _new_candidate(
+    mode: str,
+    status: Status,
+    phi_g: float,
+    phi_c: float = 0.0,
+    psi: float = 0.0,
+    hfvc: Hfvc | None = None,
+) -> Candidate:
+    """``Candidate(mode, status, phi_g, phi_c, psi, hfvc)``, its fields written straight
+    into the new object: a frozen dataclass's ``__init__`` sets each through
+    ``object.__setattr__`` (about 0.9 µs, 0.35 µs this way), and Algorithm 1 makes one
+    candidate per mode (81 on cube-palm). ``Candidate`` has no ``__post_init__``, so
+    the object is the one ``__init__`` makes."""
+    c = object.__new__(Candidate)
+    d = c.__dict__
+    d["mode"] = mode
+    d["status"] = status
+    d["phi_g"] = phi_g
+    d["phi_c"] = phi_c
+    d["psi"] = psi
+    d["hfvc"] = hfvc
+    return c
+
+
+def _dropped(mode: str, code: int, phi_g: float) -> Candidate:
+    """The candidate of a mode whose kernel status ``code`` is not a solution (and not
+    pending): F-infeasible with Φ_g 0, or the status with its mode's Φ_g."""
+    if code == _b.F_INFEASIBLE:
+        return _new_candidate(mode, Status.F_INFEASIBLE, 0.0)
+    return _new_candidate(mode, _KERNEL_STATUS[code], phi_g)
+
+
 def _choices(analysis: ModeAnalysis, st: _b.Stamps) -> _fc.ForceChoices:
     """The choice of force (docs/method.md §7 steps 4–5) of every pending mode of ``st``."""
     a = analysis.arrays
@@ -660,14 +692,12 @@ def _candidate_at(
     """:func:`_candidate` from the groups' mode strings, Φ_g of every mode and ``L``."""
     mode = env[k // len(hand)] + hand[k % len(hand)]  # ModeSpace.modes[k], without building them
     code = int(st.status[k])
-    if code == _b.F_INFEASIBLE:
-        return Candidate(mode, Status.F_INFEASIBLE, 0.0)
     phi_g = float(phi_g_all[k])
     if code == _b.PENDING:
         assert choices is not None
         code = int(choices.status[k])
     if code != _b.SOLUTION:
-        return Candidate(mode, _KERNEL_STATUS[code], phi_g)
+        return _dropped(mode, code, phi_g)
     n_av = int(st.n_av[k])
     n_af = 3 - n_av
     eta: list[float]
@@ -682,7 +712,7 @@ def _candidate_at(
     # R_a orthonormal by construction (hybrid servoing); η_af completes the HFVC
     # (from_scaled copies R_a and ω_av out of the kernels' arrays).
     hfvc = Hfvc.from_scaled(st.R_a[k], n_af, st.omega_av[k, :n_av], eta, L, validate=False)
-    return Candidate(mode, Status.SOLUTION, phi_g, phi_c, min(phi_c, phi_g), hfvc)
+    return _new_candidate(mode, Status.SOLUTION, phi_g, phi_c, min(phi_c, phi_g), hfvc)
 
 
 def _stamp(
@@ -794,10 +824,12 @@ def _selection(
         # Solutions by decreasing Ψ, then the others by decreasing Φ_g, ties in mode
         # order (the order of _sort_candidates; lexsort is stable, its last key is the first).
         order = np.lexsort((np.arange(n), -phi_g, -psi, ~solution)).tolist()
+        # The modes not finished above were dropped by the kernels (never pending).
+        codes, margins, nh = status.tolist(), phi_g_all.tolist(), len(hand)
         return tuple(
             finished[k]
             if k in finished
-            else _candidate_at(env, hand, phi_g_all, L, st, choices, k, force_magnitude)
+            else _dropped(env[k // nh] + hand[k % nh], codes[k], margins[k])
             for k in order
         )
 
