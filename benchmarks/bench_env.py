@@ -29,6 +29,7 @@ import sys
 import time
 from typing import Literal, cast
 
+from planner_service.core.wrench_stamping import clear_caches
 from sgenv.env import SharedGraspEnv
 from sgenv.loop import PlannerInTheLoop, open_planner, run_episode
 from sgenv.physics import ENGINES
@@ -55,6 +56,12 @@ def _episode(
         return env_step(action)
 
     env.step = recording_step  # type: ignore[method-assign]
+    # Every repeat is the same episode (seed 0): without this, its scenes of the moment
+    # would be in the planner's caches from the first repeat on, and the figure that of
+    # replaying a run, not of `sgenv run` (every period a scene never seen). The planner
+    # runs in this process in both cases (the embedded Zenoh server plans the bundled
+    # scenes in its own thread: inline_max_contacts).
+    clear_caches()
     t0 = time.perf_counter()
     loop = PlannerInTheLoop(env, planner)
     loop.reset(seed=0)
