@@ -12,9 +12,10 @@ cube-palm:
   ``compute_ms``;
 * the round trip of a ``PlanRequest`` above the server's compute time (target,
   issue 3: <= 2 ms) at three layers (wire bytes; + reply validation; the full
-  ``client.plan`` returning library objects), with the costs that make it up
-  (``--in-process``: also ``client.plan`` on the server's own session, as
-  ``sgenv run`` asks its embedded planner);
+  ``client.plan`` returning library objects; ``client.plan()`` itself, whose
+  candidates other than the best are built on first access), with the costs that
+  make it up (``--in-process``: also on the server's own session, and
+  ``client.request`` there, as ``sgenv run`` asks its embedded planner);
 * sustained throughput (requests/s) with 1, 2 and 4 client threads, each with its
   own Zenoh session, closed loop.
 
@@ -445,9 +446,21 @@ def main() -> None:
             library.append((t4 - t3) / 1e3 - full.compute_ms * 1e3)
             server_compute.append(full.compute_ms * 1e3)
         round_trip_us = statistics.median(library) + statistics.median(server_compute)
-        # --in-process: the same client.plan on the server's own session (how sgenv
-        # queries its embedded planner): Zenoh routes it inside the process.
+        compute_median_us = statistics.median(server_compute)
+        # client.plan() itself, to its best candidate (the other candidates are built
+        # on first access, as LocalPlanner.plan's), minus the median server compute.
+        plan_best: list[float] = []
+        for i in range(args.repeats + 1):
+            t0 = time.perf_counter_ns()
+            _ = client.plan(scene).best
+            t1 = time.perf_counter_ns()
+            if i:
+                plan_best.append((t1 - t0) / 1e3 - compute_median_us)
+        # --in-process: the same on the server's own session (how sgenv queries its
+        # embedded planner): Zenoh routes it inside the process; `request` is sgenv's
+        # call (PlanRequest in, validated PlanReply out).
         same_session: list[float] = []
+        same_session_request: list[float] = []
         if args.in_process:
             with PlannerClient(key=KEY, timeout=REQUEST_TIMEOUT_S, session=server.session) as own:
                 for i in range(args.repeats + 1):
@@ -457,6 +470,15 @@ def main() -> None:
                     t1 = time.perf_counter_ns()
                     if i:
                         same_session.append((t1 - t0) / 1e3 - full.compute_ms * 1e3)
+                for i in range(args.repeats + 1):
+                    t0 = time.perf_counter_ns()
+                    request = PlanRequest(
+                        request_id=own.new_request_id(), scene=scene_to_dict(scene)
+                    )
+                    full = own.request("plan", request, PlanReply)
+                    t1 = time.perf_counter_ns()
+                    if i:
+                        same_session_request.append((t1 - t0) / 1e3 - full.compute_ms * 1e3)
 
         # The pieces of the overhead (messages and conversions), measured alone.
         selection = local.plan(scene)
@@ -476,6 +498,7 @@ def main() -> None:
                         request_id="b", compute_ms=1.0, planner_version="x", **selection.to_dict()
                     ),
                     validate=False,
+                    plain=True,  # as the server encodes the stock planner's replies
                 ),
                 args.repeats,
             ),
@@ -508,10 +531,18 @@ def main() -> None:
         print(
             f"{statistics.median(library) / 1e3:10.3f} ms    client.plan: + request encoding, Selection objects"
         )
+        print(
+            f"{statistics.median(plan_best) / 1e3:10.3f} ms    client.plan() to its best "
+            "candidate (the others built on first access)"
+        )
         if same_session:
             print(
                 f"{statistics.median(same_session) / 1e3:10.3f} ms    client.plan on the server's "
                 "own session (no network link; sgenv's embedded planner)"
+            )
+            print(
+                f"{statistics.median(same_session_request) / 1e3:10.3f} ms    client.request "
+                "(PlanRequest -> PlanReply) on the server's own session: sgenv's call"
             )
         print("  pieces, measured alone:")
         for name, us in pieces.items():

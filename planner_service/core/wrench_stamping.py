@@ -244,17 +244,37 @@ class Selection:
         }
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> Selection:
+    def from_dict(cls, d: dict[str, Any], *, lazy: bool = False) -> Selection:
         """Inverse of :meth:`to_dict` (input assumed validated); ``best`` is the very
-        candidate of ``candidates`` with its mode, as in a locally computed result."""
-        candidates = tuple(Candidate.from_dict(c) for c in d["candidates"])
-        best = None
+        candidate of ``candidates`` with its mode, as in a locally computed result.
+
+        With ``lazy``, only ``best`` is built now and the other candidates when
+        :attr:`candidates` is first read (as :func:`shared_grasping_control` does; most
+        callers only want ``best``): the same selection.
+        """
+        docs = d["candidates"]
+        if not lazy:
+            candidates = tuple(Candidate.from_dict(c) for c in docs)
+            best = None
+            if d.get("best") is not None:
+                mode = d["best"]["mode"]
+                best = next((c for c in candidates if c.mode == mode), None)
+                if best is None:
+                    best = Candidate.from_dict(d["best"])
+            return cls(scene=str(d["scene"]), best=best, candidates=candidates)
+        best, index = None, -1
         if d.get("best") is not None:
             mode = d["best"]["mode"]
-            best = next((c for c in candidates if c.mode == mode), None)
-            if best is None:
-                best = Candidate.from_dict(d["best"])
-        return cls(scene=str(d["scene"]), best=best, candidates=candidates)
+            index = next((i for i, doc in enumerate(docs) if doc["mode"] == mode), -1)
+            best = Candidate.from_dict(docs[index] if index >= 0 else d["best"])
+
+        def build() -> tuple[Candidate, ...]:
+            return tuple(
+                best if i == index and best is not None else Candidate.from_dict(doc)
+                for i, doc in enumerate(docs)
+            )
+
+        return cls._lazy(str(d["scene"]), best, build)
 
     @classmethod
     def from_candidates(cls, scene: str, candidates: list[Candidate]) -> Selection:

@@ -339,7 +339,8 @@ class PlannerClient:
             force_magnitude=force_magnitude,
             deadline_ms=deadline_ms,
         )
-        return Selection.from_dict(reply.selection_dict())
+        # Only best is built now, the other candidates on first access (as a local result).
+        return Selection.from_dict(reply.selection_dict(), lazy=True)
 
     def plan_reply(
         self,

@@ -37,6 +37,9 @@ import re
 import typing
 from collections.abc import Callable, Mapping, Sequence
 from enum import StrEnum
+from itertools import chain
+from operator import countOf
+from types import UnionType
 from typing import Annotated, Any, ClassVar, Literal, TypeVar, Union
 
 import msgspec
@@ -511,6 +514,99 @@ def _decoder(types: tuple[type[Message], ...]) -> msgspec.json.Decoder[Any]:
     return dec
 
 
+# ------------------------------------------------------------- fast reply decoding
+# msgspec checks a string's ``pattern`` by calling Python's ``re`` once per string: on a
+# plan reply (one mode per candidate, 81 on cube-palm) that is about half of the whole
+# decode (~25 of ~55 us). Replies are therefore decoded with twins of their declared
+# types in which a mode carries every constraint but the pattern; the modes' letters are
+# then checked all at once (``_modes_ok``). A reply the twins or that check refuse takes
+# the declared types (the exact path), which name the problem: the result, and every
+# error, stay those of the declaration.
+_PlainMode = Annotated[str, msgspec.Meta(min_length=1)]
+
+
+def _substitute(tp: Any, subs: Mapping[Any, Any]) -> Any:
+    """``tp`` with every type in ``subs`` (compared by equality) replaced, at any depth."""
+    for old, new in subs.items():
+        if tp == old:
+            return new
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin is None or not args:
+        return tp
+    if origin is Annotated:
+        return Annotated[(_substitute(args[0], subs), *tp.__metadata__)]
+    new_args = tuple(_substitute(a, subs) for a in args)
+    if new_args == args:
+        return tp
+    if origin in (Union, UnionType):
+        return Union[new_args]  # noqa: UP007
+    return origin[new_args if len(new_args) > 1 else new_args[0]]
+
+
+def _twin(cls: type[msgspec.Struct], subs: Mapping[Any, Any], **config: Any) -> Any:
+    """A copy of the Struct ``cls`` (same fields, defaults, options and ``__post_init__``)
+    with the types in ``subs`` replaced."""
+    fields: list[tuple[str, Any] | tuple[str, Any, Any]] = []
+    for f in msgspec.structs.fields(cls):
+        tp = _substitute(f.type, subs)
+        if f.default is not msgspec.NODEFAULT:
+            fields.append((f.name, tp, f.default))
+        elif f.default_factory is not msgspec.NODEFAULT:
+            fields.append((f.name, tp, msgspec.field(default_factory=f.default_factory)))
+        else:
+            fields.append((f.name, tp))
+    cfg = cls.__struct_config__
+    namespace = {"__post_init__": cls.__post_init__} if hasattr(cls, "__post_init__") else {}
+    return msgspec.defstruct(
+        f"{cls.__name__}Fast",
+        fields,
+        namespace=namespace,
+        forbid_unknown_fields=cfg.forbid_unknown_fields,
+        frozen=cfg.frozen,
+        omit_defaults=cfg.omit_defaults,
+        kw_only=True,
+        **config,
+    )
+
+
+_ModeList = Callable[[dict[str, Any]], list[Any]]  # every mode string of a decoded document
+
+
+def _mode_lists(cls: type[Message]) -> _ModeList:
+    """The function listing every mode string of a decoded ``cls`` document."""
+    if cls is PlanReply:
+        return lambda doc: (
+            [c["mode"] for c in doc["candidates"]]
+            + ([doc["best"]["mode"]] if doc.get("best") is not None else [])
+        )
+    return lambda doc: [m["mode"] for m in doc["modes"]]
+
+
+def _fast_reply_decoders() -> dict[type[Message], tuple[msgspec.json.Decoder[Any], _ModeList]]:
+    """The twin decoder of the plan and modes replies, with the lister of their modes."""
+    plain = {Mode: _PlainMode}
+    candidate = _twin(CandidateDoc, plain)
+    entry = _twin(ModeEntryDoc, plain)
+    out: dict[type[Message], tuple[msgspec.json.Decoder[Any], _ModeList]] = {}
+    for cls, subs in ((PlanReply, {CandidateDoc: candidate}), (ModesReply, {ModeEntryDoc: entry})):
+        wire = _twin(
+            cls.WIRE,
+            subs,
+            tag_field=cls.WIRE.__struct_config__.tag_field,
+            tag=cls.WIRE.__struct_config__.tag,
+        )
+        _BY_WIRE[wire] = cls
+        out[cls] = (msgspec.json.Decoder(Union[wire, _NoMessage]), _mode_lists(cls))  # noqa: UP007
+    return out
+
+
+def _modes_ok(modes: list[Any]) -> bool:
+    """Every mode (already a non-empty string) uses only the mode letters."""
+    return not "".join(modes).strip(MODE_LETTERS)
+
+
+_FAST_REPLY = _fast_reply_decoders()
+
 _SPACED_KEY = re.compile(rb'"\s+:')
 
 
@@ -743,8 +839,15 @@ def decode(
         if size > MAX_PAYLOAD_BYTES:
             raise ValueError("large: use the exact path")
         # Fast path: msgspec checks the whole declaration in one pass (C).
-        wire = _decoder(types).decode(payload)
-        doc = msgspec.to_builtins(wire)
+        fast = _FAST_REPLY.get(types[0]) if len(types) == 1 else None
+        if fast is None:
+            wire = _decoder(types).decode(payload)
+            doc = msgspec.to_builtins(wire)
+        else:  # a reply: the twin types, then every mode's letters at once
+            wire = fast[0].decode(payload)
+            doc = msgspec.to_builtins(wire)
+            if not _modes_ok(fast[1](doc)):
+                raise ValueError("a mode with other letters: use the exact path")
         if reject_duplicate_keys and _may_repeat_keys(payload, doc):
             parse_json(payload, reject_duplicate_keys=True)  # raises on a repeated key
         return _build(_BY_WIRE[type(wire)], doc)
@@ -760,7 +863,26 @@ _JSON_ENCODER = msgspec.json.Encoder()
 _JSON_DECODER = msgspec.json.Decoder()
 
 
-def _fast_json(data: dict[str, Any]) -> bytes | None:
+def _nones(data: dict[str, Any]) -> int:
+    """How many of ``data``'s values, of the values of its dict values and of the values
+    of the dicts in its list values are None: a lower bound of all its Nones (a plan
+    reply's are all counted: ``best``, each candidate's angles and ``hfvc``).
+
+    Raises
+    ------
+    TypeError
+        A list value that starts with a dict holds something else too.
+    """
+    n = countOf(data.values(), None)
+    for value in data.values():
+        if type(value) is dict:
+            n += countOf(value.values(), None)
+        elif type(value) is list and value and type(value[0]) is dict:
+            n += countOf(chain.from_iterable(map(dict.values, value)), None)
+    return n
+
+
+def _fast_json(data: dict[str, Any], plain: bool = False) -> bytes | None:
     """``data`` as compact JSON by msgspec (~10x faster than ``json.dumps`` on a plan
     reply), or None when that output is not exactly ``data``.
 
@@ -768,9 +890,18 @@ def _fast_json(data: dict[str, Any]) -> bytes | None:
     string), so its output is kept only when it decodes back equal to ``data``
     (``nan != None``); anything else takes the ``json.dumps`` path, which raises
     on a non-finite number as before. The check costs about half the saving.
+
+    ``plain``: the caller knows ``data`` holds only JSON types (dicts with string
+    keys, lists, strings, ints, floats, bools, None), so only a non-finite float can
+    keep the output from decoding back equal, and each one adds a ``null``: when the
+    output has no more ``null`` than :func:`_nones` finds None in ``data`` (text
+    containing "null" only adds more), there is none, and the decode is skipped
+    (~20 of ~50 us on a plan reply); otherwise the check above decides, as always.
     """
     try:
         out = _JSON_ENCODER.encode(data)
+        if plain and out.count(b"null") == _nones(data):
+            return out
         if _JSON_DECODER.decode(out) == data:
             return out
     except Exception:  # noqa: BLE001 - e.g. a lone surrogate, a huge int: the exact path
@@ -778,7 +909,7 @@ def _fast_json(data: dict[str, Any]) -> bytes | None:
     return None
 
 
-def encode(msg: Message, *, validate: bool = True) -> bytes:
+def encode(msg: Message, *, validate: bool = True, plain: bool = False) -> bytes:
     """Encode a message as compact UTF-8 JSON.
 
     Parameters
@@ -788,6 +919,11 @@ def encode(msg: Message, *, validate: bool = True) -> bytes:
     validate : bool
         Check it against its declaration first (default). Encoding never emits
         NaN/inf nor a lone surrogate.
+    plain : bool
+        The caller guarantees that the message's values are JSON types only (dicts
+        with string keys, lists, str, int, float, bool, None; e.g. the library's
+        ``to_dict()`` output): the check for non-finite numbers is then cheaper. The
+        bytes are the same either way.
 
     Raises
     ------
@@ -803,7 +939,7 @@ def encode(msg: Message, *, validate: bool = True) -> bytes:
             raise MessageError(
                 join_field(*path) or "payload", problem, _peek_request_id(data)
             ) from None
-    fast = _fast_json(data)
+    fast = _fast_json(data, plain)
     if fast is not None:
         return fast
     try:

@@ -16,11 +16,16 @@ a key space and address each request to one of them.
 
 A client in the server's own process can query the server's session
 (``PlannerClient(session=server.session)``, e.g. ``sgenv run``'s embedded planner):
-Zenoh then routes the query inside the process, without a network link. Queries run
-their callback in Zenoh's callback thread either way. (zenoh-python's unstable
-``Callback(..., indirect=False)`` would save one more thread hand-off, about 0.06 ms,
-by running it in the querying thread; an unstable API on the path every command takes
-is not worth that.)
+Zenoh then routes the query inside the process, without a network link. Each key has
+two queryables: one for queries from other sessions, whose callback runs in Zenoh's
+callback thread (so a slow callback never holds up Zenoh's network threads), and one
+for queries from the server's own session, whose callback (decode, admit, hand to a
+worker: tens of microseconds, never blocking) runs in the querying thread itself
+(``Callback(..., indirect=False)``, an unstable zenoh-python option: without it, the
+plain callback). That saves the thread hand-off into Zenoh's callback thread: a bare
+query on the server's own session is answered in ~0.01 ms instead of ~0.1 ms on a
+loaded 2-core machine. The computation itself always runs in a worker thread, so an
+in-process client's timeout still holds while the planner computes.
 
 Errors are sent as a Zenoh error reply whose payload is an
 :class:`~planner_service.service.messages.ErrorReply`. The network layer never does any
@@ -214,6 +219,17 @@ _FALLBACK_REPLY = ErrorReply(
 _FALLBACK_BYTES = encode(_FALLBACK_REPLY)
 
 
+def _in_querying_thread(callback: Any) -> Any:
+    """``callback`` as a Zenoh handler that runs in the thread delivering the query (for
+    the server's own session: the querying thread), without a hand-off to Zenoh's
+    callback thread; where zenoh-python lacks that (unstable) option, ``callback``
+    itself (run in the callback thread, as for remote queries)."""
+    try:
+        return zenoh.handlers.Callback(callback, indirect=False)
+    except TypeError:  # no `indirect` in this zenoh-python: the plain callback
+        return callback
+
+
 def _safe_peek(payload: bytes) -> str | None:
     """``peek_request_id`` that cannot raise (whatever the payload)."""
     try:
@@ -365,6 +381,9 @@ class PlannerServer:
     def __init__(self, config: ServiceConfig, *, planner: LocalPlanner | None = None) -> None:
         self.config = config
         self.planner = planner if planner is not None else LocalPlanner()
+        # LocalPlanner's results are to_dict() documents of JSON types only (lists from
+        # ndarray.tolist(), Python floats, ints, str, None); another planner's may not be.
+        self._plain_results = type(self.planner) is LocalPlanner
         self._stats = _Stats()
         self._slots = threading.BoundedSemaphore(config.workers + config.queue_limit)
         self._in_flight = 0  # admitted and holding a slot
@@ -446,9 +465,16 @@ class PlannerServer:
         for prefix in (cfg.key, member):
             for suffix in (PLAN_SUFFIX, MODES_SUFFIX, HEALTH_SUFFIX):
                 key = f"{prefix}/{suffix}"
-                self._queryables.append(
-                    self._session.declare_queryable(key, self._callback(key, suffix), complete=True)
-                )
+                on_query = self._callback(key, suffix)
+                for origin, handler in (
+                    (zenoh.Locality.REMOTE, on_query),
+                    (zenoh.Locality.SESSION_LOCAL, _in_querying_thread(on_query)),
+                ):
+                    self._queryables.append(
+                        self._session.declare_queryable(
+                            key, handler, complete=True, allowed_origin=origin
+                        )
+                    )
         # Declared after its queryables: a pool client that sees the token can reach them.
         self._token = self._session.liveliness().declare_token(member)
         LOGGER.info(
@@ -975,8 +1001,11 @@ class PlannerServer:
             # Plan/modes replies are the library's to_dict() output: the hot path skips
             # re-validating their shape (the client validates every reply it receives,
             # and the tests validate the replies of every bundled scene); a non-finite
-            # number still cannot be sent (encode never emits NaN/inf).
-            return reply, encode(reply, validate=not isinstance(reply, (PlanReply, ModesReply)))
+            # number still cannot be sent (encode never emits NaN/inf). The stock
+            # planner's results hold JSON types only (``plain``: a cheaper NaN check).
+            if isinstance(reply, (PlanReply, ModesReply)):
+                return reply, encode(reply, validate=False, plain=self._plain_results)
+            return reply, encode(reply)
         except Exception as exc:  # noqa: BLE001 - e.g. text that is not valid Unicode
             LOGGER.error(
                 "reply on %s could not be encoded (%s): %s: %s",
