@@ -60,20 +60,7 @@ def _select_pass(
     rank_tol: float,
     eigen_tol: float,
     zero_velocity_tol: float,
-) -> tuple[
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-    np.ndarray,
-]:
+) -> tuple[np.ndarray, ...]:
     """Modes, Φ_g and WrenchStamping (up to the choice of force) of every mode of a
     scene, with every mode asked for (module docstring).
 

@@ -33,7 +33,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
 from functools import cached_property, lru_cache
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -677,6 +677,26 @@ def _choices(analysis: ModeAnalysis, st: _b.Stamps) -> _fc.ForceChoices:
     )
 
 
+class _Modes(NamedTuple):
+    """What a candidate is built from besides the kernels' stamps: the groups' mode
+    strings, Φ_g of every mode and the scaling length ``L``."""
+
+    env: tuple[str, ...]
+    hand: tuple[str, ...]
+    phi_g: np.ndarray
+    L: float
+
+
+def _modes_of(analysis: ModeAnalysis) -> _Modes:
+    space = analysis.space
+    return _Modes(
+        space.env.modes,
+        space.hand.modes,
+        analysis.arrays.phi_g,
+        analysis.system.characteristic_length,
+    )
+
+
 def _candidate(
     analysis: ModeAnalysis,
     st: _b.Stamps,
@@ -686,33 +706,21 @@ def _candidate(
 ) -> Candidate:
     """The :class:`Candidate` of mode ``k`` from the kernels' stamps and choices of
     force (``choices`` may be ``None`` when no mode is pending)."""
-    space = analysis.space
-    return _candidate_at(
-        space.env.modes,
-        space.hand.modes,
-        analysis.arrays.phi_g,
-        analysis.system.characteristic_length,
-        st,
-        choices,
-        k,
-        force_magnitude,
-    )
+    return _candidate_at(_modes_of(analysis), st, choices, k, force_magnitude)
 
 
 def _candidate_at(
-    env: tuple[str, ...],
-    hand: tuple[str, ...],
-    phi_g_all: np.ndarray,
-    L: float,
+    modes: _Modes,
     st: _b.Stamps,
     choices: _fc.ForceChoices | None,
     k: int,
     force_magnitude: float,
 ) -> Candidate:
-    """:func:`_candidate` from the groups' mode strings, Φ_g of every mode and ``L``."""
+    """:func:`_candidate` from the modes' strings, Φ_g and ``L`` (:class:`_Modes`)."""
+    env, hand = modes.env, modes.hand
     mode = env[k // len(hand)] + hand[k % len(hand)]  # ModeSpace.modes[k], without building them
     code = int(st.status[k])
-    phi_g = float(phi_g_all[k])
+    phi_g = float(modes.phi_g[k])
     if code == _b.PENDING:
         assert choices is not None
         code = int(choices.status[k])
@@ -731,7 +739,7 @@ def _candidate_at(
         eta = [0.0] * n_af if math.isnan(angle) else _force_command(angle, n_af, force_magnitude)
     # R_a orthonormal by construction (hybrid servoing); η_af completes the HFVC
     # (from_scaled copies R_a and ω_av out of the kernels' arrays).
-    hfvc = Hfvc.from_scaled(st.R_a[k], n_af, st.omega_av[k, :n_av], eta, L, validate=False)
+    hfvc = Hfvc.from_scaled(st.R_a[k], n_af, st.omega_av[k, :n_av], eta, modes.L, validate=False)
     return _new_candidate(mode, Status.SOLUTION, phi_g, phi_c, min(phi_c, phi_g), hfvc)
 
 
@@ -789,24 +797,11 @@ def shared_grasping_control(
     n = analysis.arrays.feasible.shape[0]
     st = _stamps(analysis, G, b, _all_asked(n))
     choices = _choices(analysis, st) if (st.status == _b.PENDING).any() else None
-    space = analysis.space
-    return _selection(
-        space.env.modes,
-        space.hand.modes,
-        analysis.arrays.phi_g,
-        analysis.system.characteristic_length,
-        st,
-        choices,
-        force_magnitude,
-        scene,
-    )
+    return _selection(_modes_of(analysis), st, choices, force_magnitude, scene)
 
 
 def _selection(
-    env: tuple[str, ...],
-    hand: tuple[str, ...],
-    phi_g_all: np.ndarray,
-    L: float,
+    modes: _Modes,
     st: _b.Stamps,
     choices: _fc.ForceChoices | None,
     force_magnitude: float,
@@ -818,7 +813,7 @@ def _selection(
     status = st.status
     n = status.shape[0]
     finished = {
-        k: _candidate_at(env, hand, phi_g_all, L, st, choices, k, force_magnitude)
+        k: _candidate_at(modes, st, choices, k, force_magnitude)
         for k in ((status == _b.PENDING) | (status == _b.SOLUTION)).nonzero()[0].tolist()
     }
     # The best: first in the order of _sort_candidates among the solutions with Ψ > 0
@@ -840,12 +835,13 @@ def _selection(
             if c.status == Status.SOLUTION:
                 solution[k] = True
                 psi[k] = c.psi
-        phi_g = np.where(status == _b.F_INFEASIBLE, 0.0, phi_g_all)
+        phi_g = np.where(status == _b.F_INFEASIBLE, 0.0, modes.phi_g)
         # Solutions by decreasing Ψ, then the others by decreasing Φ_g, ties in mode
         # order (the order of _sort_candidates; lexsort is stable, its last key is the first).
         order = np.lexsort((np.arange(n), -phi_g, -psi, ~solution)).tolist()
         # The modes not finished above were dropped by the kernels (never pending).
-        codes, margins, nh = status.tolist(), phi_g_all.tolist(), len(hand)
+        codes, margins = status.tolist(), modes.phi_g.tolist()
+        env, hand, nh = modes.env, modes.hand, len(modes.hand)
         return tuple(
             finished[k]
             if k in finished
@@ -910,13 +906,10 @@ def select_in_one_pass(
         choices = _fc.finish_choices(
             status, n_av, compatible_offsets, offsets, kinds, vectors, has_hint, TOL, ANGLE_TOL
         )
-    return _selection(
+    modes = _Modes(
         _codes_to_strings(env_codes),
         _codes_to_strings(hand_codes),
         phi_g,
         system.characteristic_length,
-        st,
-        choices,
-        force_magnitude,
-        scene,
     )
+    return _selection(modes, st, choices, force_magnitude, scene)
