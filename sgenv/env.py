@@ -123,6 +123,9 @@ MODE_CODES = {"s": 0, "f": 1, "l": 2, "r": 3}
 # nominal force K_F = 15 N and well inside the hand motors' 500 N.
 MAX_SCALED_SPEED = 1.0
 MAX_FORCE = 100.0
+# Largest |entry| of an action's R_a: an orthonormal matrix's entries are in [-1, 1];
+# 1e-9 above it admits the round-off of one computed in floating point.
+MAX_ROTATION_ENTRY = 1.0 + 1e-9
 
 # Smallest singular value (of a matrix with entries <= 1) accepted for R_a before
 # taking its orthonormal polar factor; below it the split is ill-defined.
@@ -240,7 +243,7 @@ def parse_action(action: Any, characteristic_length: float) -> Hfvc:
     if extra:
         raise ValueError(f"action.{extra[0]}: unknown field (expected {', '.join(ACTION_KEYS)})")
     R = _vector(action, "R_a", (3, 3))
-    if np.abs(R).max() > 1.0 + 1e-9:
+    if np.abs(R).max() > MAX_ROTATION_ENTRY:
         raise ValueError(
             f"action.R_a: entries must be in [-1, 1], got max |R_a| = {np.max(np.abs(R)):.4g}"
         )
@@ -295,7 +298,7 @@ def _plain_action(action: Any) -> tuple[np.ndarray, int, np.ndarray, np.ndarray]
     ):
         return None
     (r0, r1, r2), w, f = R.tolist(), omega.tolist(), eta.tolist()
-    top, speed, force = 1.0 + 1e-9, MAX_SCALED_SPEED, MAX_FORCE
+    top, speed, force = MAX_ROTATION_ENTRY, MAX_SCALED_SPEED, MAX_FORCE
     for v in (*r0, *r1, *r2):
         if not -top <= v <= top:
             return None
