@@ -11,8 +11,10 @@ the task's end) with
 
 reporting control periods per second, physics steps per second and the
 real-time factor (simulated seconds per wall second), plus the median planner
-call time. Issue 12's targets for cube-palm: >= 30x real time env-only (>= 100x on MuJoCo) and >= 20x
-with the Zenoh planner every period (50 Hz); the script prints each as met or MISSED.
+call time. On MuJoCo the compiled control-period loop (sgenv.mujoco_loop) is loaded
+first, as a long run switches to it. Issue 12's targets for cube-palm: >= 30x real
+time env-only (>= 100x on MuJoCo) and >= 20x with the Zenoh planner every period
+(50 Hz); the script prints each as met or MISSED.
 
 Usage::
 
@@ -91,6 +93,10 @@ def _env_only(task: str, actions: list, engine: Engine = "pybullet") -> tuple[fl
 
 
 def run(tasks: list[str], repeats: int, engine: Engine = "pybullet") -> list[dict]:
+    if engine == "mujoco":  # the steady state of a long run: the compiled period loop
+        from sgenv.mujoco_loop import compile_hold
+
+        compile_hold()
     results = []
     for task in tasks:
         per_case: dict[str, list[tuple[float, float, int, list[float]]]] = {

@@ -236,6 +236,13 @@ class HybridForceVelocityController:
             vw = 0.0 + r02 * u0 + r12 * u1 + r22 * u2
             return (vx, vy, vw / L)
 
+        # what the compiled MuJoCo loop reads instead of calling law (sgenv.mujoco_loop:
+        # the same arithmetic in numba), and whose low-pass state it carries on
+        law.terms = (  # type: ignore[attr-defined]
+            r00, r01, r02, r10, r11, r12, r20, r21, r22, t0, t1, t2,
+            float(n_af), L, alpha, float(kf), float(limit),
+        )  # fmt: skip
+        law.controller = self  # type: ignore[attr-defined]
         return law
 
 

@@ -39,12 +39,15 @@ its table. A contact sensor per table-corner pair puts its normal force ``N`` in
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
 import mujoco
+import numpy as np
 
 from planner_service.core.planar import SERIES_ANGLE
+from sgenv.mujoco_loop import STATE, compiled_hold, pack_law
 from sgenv.physics import HAND, RawContact, WorldSpec
 
 if TYPE_CHECKING:  # sgenv.sim imports this module
@@ -146,6 +149,8 @@ HAND_INERTIA = 10.0
 
 # Torsional and rolling friction of a contact pair (unused at condim 3, MuJoCo wants 5).
 _PAIR_SPIN_ROLL = "0 0 0"
+
+_ZERO = (0.0, 0.0, 0.0)
 
 # qpos / qvel addresses: the object's three joints first, then the hand's
 _OBJECT, _HAND = 0, 3
@@ -350,10 +355,40 @@ class MujocoWorld:
             adr = int(model.sensor_adr[sensor])
             self._corners.append((*corner, *offset, near, w_m, w_i, adr))
         self._corner_pairs = [corner[1] for corner in self._corners]
+        # the compiled loop's arrays (sgenv.mujoco_loop): per corner (mu, the centre,
+        # the normal, the point's offset, the height bound, mu h / m, mu h / I), its
+        # pair and sensordata address, and (flag, fx, fy) of its explicit friction now
+        # and in the step before; the constants of a step; the state carried in and out
+        self._model_address, self._data_address = self.model._address, self.data._address
+        self._loop_table = np.array([c[2:12] for c in self._corners], dtype=np.float64)
+        self._loop_table = self._loop_table.reshape(len(self._corners), 10)
+        self._loop_pairs = np.array([c[1] for c in self._corners], dtype=np.int64)
+        self._loop_adrs = np.array([c[12] for c in self._corners], dtype=np.int64)
+        n = len(self._corners)
+        self._loop_corners = (
+            np.zeros((n, 3)),
+            np.zeros((n, 3)),
+            np.full(n, 3, dtype=np.int64),
+        )
+        self._loop_motion = np.array(
+            [
+                self._kp_rate,
+                self._hand_mass,
+                self._hand_inertia,
+                self._dt,
+                SERIES_ANGLE,
+                0.0,  # the reach, below
+                EXPLICIT_SLIDING_SPEED,
+                self._dt,
+            ]
+        )
+        self._loop_state = np.zeros(STATE["size"])
+        self._loop_bad = np.zeros(4)
         self._pair_dim = model.pair_dim
         self._dims = [3] * len(self._corners)  # pair_dim of the corners, as Python ints
         # the farthest point of a corner sphere from the object's centre (m)
         self._reach = math.hypot(*spec.object_size) / 2.0
+        self._loop_motion[5] = self._reach
         # explicit friction of the last step per corner j: (fx, fy) on the object, W
         self._explicit: dict[int, tuple[float, float]] = {}
         self._push = (0.0, 0.0, 0.0)
@@ -490,7 +525,10 @@ class MujocoWorld:
         twist for ``dt`` (:func:`planner_service.core.planar.integrate_body_twist`,
         written out), :meth:`command_hand` of it and :meth:`step`. The bindings and
         constants are read once: this loop is the env's hot path
-        (tests/test_mujoco.py checks it against those calls, to the bit).
+        (tests/test_mujoco.py checks it against those calls, to the bit). A law of
+        :meth:`sgenv.control.HybridForceVelocityController.law` runs in the compiled
+        loop of :mod:`sgenv.mujoco_loop` once the process has compiled it (its
+        ``PLANNER_SERVICE_JIT`` policy), to the same bits.
 
         Returns
         -------
@@ -498,6 +536,105 @@ class MujocoWorld:
             The steps done and None, or, when ``law`` returned a twist that is not
             finite (that step not done), the steps before it and that twist.
         """
+        terms = getattr(law, "terms", None)
+        if terms is None:
+            return self._hold_python(law, reference, dt, steps, reading)
+        loop = compiled_hold()
+        if loop is not None:
+            return self._hold_compiled(loop, law, terms, reference, dt, steps, reading)
+        t0 = time.perf_counter()
+        try:
+            return self._hold_python(law, reference, dt, steps, reading)
+        finally:
+            compiled_hold(time.perf_counter() - t0)  # toward the lazy policy's switch
+
+    def _hold_compiled(
+        self,
+        loop: Callable[..., int],
+        law: Callable[[tuple[float, float, float]], Sequence[float]],
+        terms: tuple[float, ...],
+        reference: list[float],
+        dt: float,
+        steps: int,
+        reading: tuple[float, float, float] | None,
+    ) -> tuple[int, tuple[float, float, float] | None]:
+        """:meth:`hold` in the compiled loop: this world's state in and out of its arrays."""
+        controller = law.controller  # type: ignore[attr-defined]
+        flt = controller._filtered
+        state, explicit, previous, dims = self._loop_state, *self._loop_corners
+        state[:23] = (
+            *reference,
+            *self._rate,
+            *self._last_rate,
+            *self._wrench,
+            *self._push,
+            0.0 if reading is None else 1.0,
+            *(reading or _ZERO),
+            0.0 if flt is None else 1.0,
+            *(flt or _ZERO),
+        )
+        state[23] = 0.0
+        n = len(self._corners)
+        if n:
+            explicit[:, 0] = 0.0
+            for j, (fx, fy) in self._explicit.items():
+                explicit[j] = (1.0, fx, fy)
+            previous[:] = explicit
+            dims[:] = self._dims
+        self._loop_motion[7] = dt
+        bad = self._loop_bad
+        done = loop(
+            self._model_address,
+            self._data_address,
+            steps,
+            self._hand_q,
+            self._hand_f,
+            self._hand_v,
+            self._object_q,
+            self._object_v,
+            self._object_xfrc,
+            self._sensed,
+            self._pair_dim,
+            self._loop_table,
+            self._loop_pairs,
+            self._loop_adrs,
+            dims,
+            explicit,
+            previous,
+            self._loop_motion,
+            pack_law(terms),
+            state,
+            bad,
+        )
+        v = state.tolist()
+        reference[0], reference[1], reference[2] = v[0], v[1], v[2]
+        self._rate, self._last_rate, self._wrench = (
+            (v[3], v[4], v[5]),
+            (v[6], v[7], v[8]),
+            (v[9], v[10], v[11]),
+        )
+        if v[23]:  # a step was done: its command_hand and push
+            self._target, self._push = tuple(v[24:30]), (v[12], v[13], v[14])
+        if v[19]:
+            controller._filtered = [v[20], v[21], v[22]]
+        if n:
+            e = explicit.tolist()
+            self._explicit = {j: (r[1], r[2]) for j, r in enumerate(e) if r[0]}
+            self._dims = dims.tolist()
+        if bad[0]:
+            b = bad.tolist()
+            return done, (b[1], b[2], b[3])
+        return done, None
+
+    def _hold_python(
+        self,
+        law: Callable[[tuple[float, float, float]], Sequence[float]],
+        reference: list[float],
+        dt: float,
+        steps: int,
+        reading: tuple[float, float, float] | None,
+    ) -> tuple[int, tuple[float, float, float] | None]:
+        """:meth:`hold` in Python (any ``law``)."""
         x, y, a = reference
         hand_q, hand_f, hand_v = self._hand_q, self._hand_f, self._hand_v
         k, m, inertia, wdt = self._kp_rate, self._hand_mass, self._hand_inertia, self._dt

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 
@@ -12,6 +13,7 @@ import pytest
 from planner_service.core.errors import SettingsError
 from planner_service.core.local import LocalPlanner
 from planner_service.core.scene import load_scene
+from sgenv import mujoco_loop
 from sgenv.control import DEFAULT_CONTROL_PERIOD
 from sgenv.env import SharedGraspEnv
 from sgenv.loop import run_episode
@@ -369,9 +371,39 @@ def _commands(L: float) -> list:
     ]
 
 
-def _trajectory(engine: str, fast: bool, disturbance: SimDisturbance | None = None) -> list:
+def _more_commands(L: float) -> list:
+    """Force rows the cube-palm _commands do not have: two (the palm's normal and
+    tangent), three (saturating the force loop: max_force_speed), then one again."""
+    from sgenv.control import Hfvc
+
+    R = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    # rows that mix every axis (R turned by 0.1, 0.2, 0.3 rad about the three axes of
+    # the scaled twist space): no entry of R_a is 0, so every one counts
+    c1, s1, c2, s2, c3, s3 = (f(t) for t in (0.1, 0.2, 0.3) for f in (math.cos, math.sin))
+    mixed = (
+        np.array([[c1, -s1, 0.0], [s1, c1, 0.0], [0.0, 0.0, 1.0]])
+        @ np.array([[1.0, 0.0, 0.0], [0.0, c2, -s2], [0.0, s2, c2]])
+        @ np.array([[c3, 0.0, s3], [0.0, 1.0, 0.0], [-s3, 0.0, c3]])
+        @ R
+    )
+    assert np.all(np.abs(mixed) > 0.05)
+    return [
+        Hfvc.from_scaled(R, 1, np.array([0.0, 0.0]), np.array([15.0]), L),
+        Hfvc.from_scaled(mixed, 2, np.array([0.02]), np.array([15.0, 1.0]), L),
+        Hfvc.from_scaled(mixed, 3, np.array([]), np.array([400.0, -300.0, 2.0]), L),
+        Hfvc.from_scaled(R, 1, np.array([-0.05, 0.05]), np.array([12.0]), L),
+    ]
+
+
+def _trajectory(
+    engine: str,
+    fast: bool,
+    disturbance: SimDisturbance | None = None,
+    commands=_commands,
+    periods: int = 8,
+) -> list:
     """Per control period the joint states, the wrist reading, the realized modes and
-    forces of cube-palm under _commands, stepped with hold or with the per-step calls."""
+    forces of cube-palm under ``commands``, stepped with hold or with the per-step calls."""
     from sgenv.control import HybridForceVelocityController
 
     sim = SharedGraspSim(
@@ -381,8 +413,8 @@ def _trajectory(engine: str, fast: bool, disturbance: SimDisturbance | None = No
     sim.reset(seed=3)
     out: list = []
     explicit = 0  # periods that ended with explicit sliding friction (MuJoCo)
-    for command in _commands(sim.characteristic_length):
-        for _ in range(8):
+    for command in commands(sim.characteristic_length):
+        for _ in range(periods):
             if fast:
                 sim.hold(ctl.law(command), 20)
             else:
@@ -398,11 +430,99 @@ def _trajectory(engine: str, fast: bool, disturbance: SimDisturbance | None = No
                     [(c.name, c.mode, c.normal_force, c.tangential_force) for c in state.contacts],
                     sim.hand_reference.tolist(),
                     sim.time,
+                    ctl.filtered_wrench.tolist(),
                 )
             )
     sim.close()
     out.append(explicit)
     return out
+
+
+@contextlib.contextmanager
+def _loop_tier(tier: str, monkeypatch: pytest.MonkeyPatch):
+    """MujocoWorld.hold's Python loop, or its compiled one (sgenv.mujoco_loop) whatever
+    PLANNER_SERVICE_JIT says (both must run here)."""
+    if tier == "python":
+        with mujoco_loop.interpreted():
+            assert not mujoco_loop.is_compiled()
+            yield
+        return
+    monkeypatch.delenv("NUMBA_DISABLE_JIT", raising=False)
+    monkeypatch.setenv("PLANNER_SERVICE_JIT", "eager")
+    assert mujoco_loop.compile_hold()
+    assert mujoco_loop.is_compiled()
+    yield
+
+
+@pytest.mark.parametrize("tier", ["python", "compiled"])
+@pytest.mark.parametrize("commands", [_commands, _more_commands], ids=["one-row", "more-rows"])
+def test_both_mujoco_loops_are_the_per_step_loop_to_the_bit(tier, commands, monkeypatch):
+    # the per-step public calls never take either loop: step(update(...)) per step
+    slow = _trajectory("mujoco", False, commands=commands, periods=5)
+    with _loop_tier(tier, monkeypatch):
+        fast = _trajectory("mujoco", True, commands=commands, periods=5)
+    assert fast == slow  # every float equal (==, no tolerance)
+    modes = "".join(entry[2] for entry in slow[:-1])
+    assert "l" in modes or "r" in modes  # a table corner slid
+    if commands is _commands:
+        assert slow[-1] > 0  # and the explicit sliding friction acted at a period's end
+    else:  # the three-row command saturates the force loop:
+        from sgenv.control import HybridForceVelocityController  # |u| = max_force_speed
+
+        ctl = HybridForceVelocityController(0.05, MUJOCO.time_step)
+        vx, vy, w = ctl.law(_more_commands(0.05)[2])((0.0, 0.0, 0.0))
+        assert math.hypot(vx, vy, 0.05 * w) == pytest.approx(ctl.gains.max_force_speed)
+
+
+@pytest.mark.parametrize("tier", ["python", "compiled"])
+def test_both_mujoco_loops_stop_at_a_non_finite_reading_like_step(tier, monkeypatch):
+    # a wrist sensor that reads NaN (the hand joint's constraint force): the law's twist
+    # is NaN at the first step, which is not done, in either loop and in step()
+    from sgenv.control import HybridForceVelocityController
+
+    def run(fast: bool) -> tuple:
+        sim = SharedGraspSim(load_scene("cube-palm"), MUJOCO)
+        ctl = HybridForceVelocityController.for_sim(sim)
+        press = _commands(sim.characteristic_length)[0]
+        sim.hold(ctl.law(press), 20)  # a period in contact (a finite filter state)
+        sim.world.data.qfrc_constraint[3] = math.nan  # the hand's x joint (mujoco_sim)
+        with pytest.raises(ValueError, match="hand_twist must be finite"):
+            if fast:
+                sim.hold(ctl.law(press), 20)
+            else:
+                for _ in range(20):
+                    sim.step(ctl.update(press, sim.hand_wrench_tuple()))
+        return sim.time, sim.world.joint_states(), repr(ctl.filtered_wrench.tolist())
+
+    slow = run(False)
+    with _loop_tier(tier, monkeypatch):
+        fast = run(True)
+    assert fast == slow
+    assert slow[0] == pytest.approx(20 * MUJOCO.time_step, abs=1e-12)  # no step of it done
+    assert "nan" in slow[2]
+
+
+def test_the_lazy_policy_switches_after_its_python_time(monkeypatch):
+    from planner_service.core import _jit
+
+    monkeypatch.delenv("NUMBA_DISABLE_JIT", raising=False)
+    monkeypatch.setenv("PLANNER_SERVICE_JIT", "eager")
+    assert mujoco_loop.compile_hold()
+    loaded = mujoco_loop._loop
+    monkeypatch.setattr(mujoco_loop, "_loop", None)
+    monkeypatch.setattr(mujoco_loop, "_spent", 0.0)
+    monkeypatch.setattr(mujoco_loop, "_load", lambda: loaded)
+    monkeypatch.setenv("PLANNER_SERVICE_JIT", "off")
+    assert mujoco_loop.compiled_hold(10 * _jit.COMPILE_AFTER_SECONDS) is None
+    assert not mujoco_loop.compile_hold()
+    monkeypatch.setenv("PLANNER_SERVICE_JIT", "lazy")
+    half = _jit.COMPILE_AFTER_SECONDS / 2
+    assert mujoco_loop.compiled_hold(half) is None
+    assert mujoco_loop.compiled_hold(0.9 * half) is None  # 0.95 of the threshold
+    assert mujoco_loop.compiled_hold(0.2 * half) is loaded  # 1.05 of it
+    monkeypatch.setattr(mujoco_loop, "_spent", 0.0)
+    monkeypatch.setenv("PLANNER_SERVICE_JIT", "eager")
+    assert mujoco_loop.compiled_hold() is loaded
 
 
 @pytest.mark.parametrize("engine", ["mujoco", "pybullet"])
@@ -441,3 +561,75 @@ def test_hold_stops_at_a_non_finite_twist_like_step():
     assert sim.hand_reference.tolist() == other.hand_reference.tolist()
     assert sim.world.joint_states() == other.world.joint_states()
     assert sim.hand_wrench_tuple() == other.hand_wrench_tuple()
+
+
+def test_compiled_sliding_friction_is_the_python_one_on_random_states(monkeypatch):
+    # MujocoWorld._sliding_friction against its compiled twin on made-up states of
+    # cube-palm's table corners: object speeds about EXPLICIT_SLIDING_SPEED and above,
+    # poses on and off the table, normal forces, and the last step's explicit friction
+    # (both signs: the rule that a slip reversed under it sticks), the dims of the step
+    # before. Every returned wrench, explicit force, dim and pair dim must be equal.
+    from sgenv import _mujoco_kernel
+    from sgenv.mujoco_sim import EXPLICIT_SLIDING_SPEED
+
+    with _loop_tier("compiled", monkeypatch):  # loads the compiled module, policy aside
+        pass
+    world = SharedGraspSim(load_scene("cube-palm"), MUJOCO).world
+    n = len(world._corners)
+    assert n == 4
+    rng = np.random.default_rng(5)
+    speed = EXPLICIT_SLIDING_SPEED
+    half = load_scene("cube-palm").object.size[1] / 2
+    outcomes = set()
+    for _ in range(3000):
+        q = (rng.normal(0.0, 0.01), half + rng.choice([0.0, 1e-4, 3e-3]), rng.normal(0.0, 0.05))
+        v = rng.choice([0.3, 3.0, 30.0]) * speed * rng.normal(size=3)
+        sensed = rng.choice([0.0, 0.01, 1.0, 10.0], size=world._sensed.shape)
+        previous = {
+            j: tuple(rng.choice([-1.0, 1.0], 2) * rng.uniform(0.01, 3.0, 2))
+            for j in range(n)
+            if rng.random() < 0.4
+        }
+        dims = [int(rng.choice([1, 3])) for _ in range(n)]
+
+        def set_state(q=q, v=v, sensed=sensed, dims=dims):
+            world._object_q[:] = q
+            world._object_v[:] = v
+            world._sensed[:] = sensed
+            for j, pair in enumerate(world._corner_pairs):
+                world._pair_dim[pair] = dims[j]
+
+        set_state()
+        world._explicit, world._dims = dict(previous), list(dims)
+        wrench = world._sliding_friction()
+        python = (wrench, world._explicit, world._dims, world._pair_dim.tolist())
+        set_state()
+        explicit, before, dim_array = world._loop_corners
+        explicit[:] = 0.0
+        for j, (fx, fy) in previous.items():
+            explicit[j] = (1.0, fx, fy)
+        before[:] = explicit
+        dim_array[:] = dims
+        wrench = _mujoco_kernel._sliding_friction(
+            world._object_q,
+            world._object_v,
+            world._sensed,
+            world._pair_dim,
+            world._loop_table,
+            world._loop_pairs,
+            world._loop_adrs,
+            dim_array,
+            explicit,
+            before,
+            world._reach,
+            speed,
+        )
+        compiled = (
+            wrench,
+            {j: (r[1], r[2]) for j, r in enumerate(explicit.tolist()) if r[0]},
+            dim_array.tolist(),
+            world._pair_dim.tolist(),
+        )
+        assert compiled == python
+        outcomes.add((bool(python[1]), tuple(python[2])))
+    assert len(outcomes) > 10  # explicit friction on and off, many dims patterns
