@@ -284,8 +284,11 @@ class SimRobotServer:
         self._queue.put(msg)
 
     def _on_state_query(self, query: zenoh.Query) -> None:
-        with self._lock:
-            data = encode(self._state)
+        # The latest state without the simulator's lock: ``_state`` is only ever replaced
+        # by a whole new snapshot, so reading the reference is enough. Waiting for the
+        # lock held a query up for a whole command: a lock is not fair, and the worker
+        # took it again for its next slice before a waiting query could.
+        data = encode(self._state)
         query.reply(self.keys["state"], data, encoding=JSON_ENCODING)
 
     def _on_reset_query(self, query: zenoh.Query) -> None:

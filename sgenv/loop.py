@@ -29,7 +29,10 @@ consecutive such periods the episode ends, truncated, with reason ``planner_lost
 :func:`open_planner` turns the ``--planner`` option into a planner; without one
 it starts an embedded planner server on a loopback Zenoh session (random free
 port, multicast scouting off) and queries it through ``PlannerClient`` on that
-same session (Zenoh routes the queries inside the process, no network link).
+same session (Zenoh routes the queries inside the process, no network link), and
+the server plans each of the loop's queries in the loop's own thread (its
+``compute_own_queries``: no hand-off to a worker thread; a plan that outlasts the
+deadline still makes a missed period, once it is done).
 :func:`run_episode` runs a whole episode and returns an :class:`EpisodeResult`
 with the per-mode agreement table.
 """
@@ -132,7 +135,8 @@ def ask(planner: Planner, request: PlanRequest, timeout: float | None = None) ->
     a :class:`PlannerClient` sends the request as it is (and returns the server's
     validated reply, within ``timeout`` s); any other planner (``LocalPlanner``) plans
     on the request's scene, goal and options as the server does, and its reply is
-    built here (``timeout`` is ignored: in process the lockstep simulation waits).
+    built here (its ``candidates`` when first read; ``timeout`` is ignored: in process
+    the lockstep simulation waits).
     """
     if isinstance(planner, PlannerClient):
         reply = planner.request("plan", request, PlanReply, timeout=timeout)
@@ -148,12 +152,15 @@ def ask(planner: Planner, request: PlanRequest, timeout: float | None = None) ->
         force_magnitude=request.option("force_magnitude"),
     )
     compute_ms = (time.perf_counter_ns() - t0) / NS_PER_MS
-    d = selection.to_dict()
-    return PlanReply(
+    # selection.to_dict()'s document, its candidates made when first read (the loop reads
+    # only best unless the reply is logged or inspected; the selection keeps what they
+    # are made of, so they are the same whenever made).
+    best = selection.best
+    return PlanReply.lazy(
         request_id=request.request_id,
-        scene=d["scene"],
-        best=d["best"],
-        candidates=d["candidates"],
+        scene=selection.scene,
+        best=None if best is None else best.to_dict(),
+        candidates=lambda: [c.to_dict() for c in selection.candidates],
         compute_ms=compute_ms,
         planner_version=planner_service.__version__,
     )
@@ -244,7 +251,14 @@ def _embedded_server() -> Iterator[tuple[str, zenoh.Session]]:
         endpoint = free_loopback_endpoint()
         server = PlannerServer(
             ServiceConfig(
-                listen=(endpoint,), mode="peer", multicast_scouting=False, workers=1, warm_up=True
+                listen=(endpoint,),
+                mode="peer",
+                multicast_scouting=False,
+                workers=1,
+                warm_up=True,
+                # Lockstep with the simulation: the loop's own queries are planned in
+                # its thread (no worker hand-off); a late answer is still a missed period.
+                compute_own_queries=True,
             )
         )
         try:

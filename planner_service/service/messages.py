@@ -385,6 +385,49 @@ class PlanReply(Message):
         """The document ``planner-service select --json`` prints for this result."""
         return {"scene": self.scene, "best": self.best, "candidates": self.candidates}
 
+    # A reply built in process (:meth:`lazy`) makes ``candidates`` on first read: a
+    # planner in the loop reads only ``best`` unless it logs or inspects the reply.
+    # (Hidden from type checkers, which would otherwise accept any attribute.)
+    if not typing.TYPE_CHECKING:
+
+        def __getattr__(self, name: str) -> Any:
+            if name == "candidates":
+                build = self.__dict__.pop("_build_candidates", None)
+                if build is not None:
+                    value = build()
+                    object.__setattr__(self, "candidates", value)
+                    return value
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {name: getattr(self, name) for name, _ in self._FIELDS}
+
+    @classmethod
+    def lazy(
+        cls,
+        *,
+        request_id: str,
+        scene: str,
+        best: dict[str, Any] | None,
+        candidates: Callable[[], list[dict[str, Any]]],
+        compute_ms: float,
+        planner_version: str,
+    ) -> PlanReply:
+        """The reply whose ``candidates`` are ``candidates()``, called on first read
+        (then kept): in every other respect (fields, equality, encoding, pickling) the
+        reply built with that list. Not validated, as the constructor."""
+        obj = object.__new__(cls)
+        for name, value in (
+            ("request_id", request_id),
+            ("scene", scene),
+            ("best", best),
+            ("compute_ms", compute_ms),
+            ("planner_version", planner_version),
+        ):
+            object.__setattr__(obj, name, value)
+        obj.__dict__["_build_candidates"] = candidates
+        return obj
+
 
 @message("modes_request")
 class ModesRequest(Message):

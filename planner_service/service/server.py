@@ -24,8 +24,24 @@ worker: tens of microseconds, never blocking) runs in the querying thread itself
 (``Callback(..., indirect=False)``, an unstable zenoh-python option: without it, the
 plain callback). That saves the thread hand-off into Zenoh's callback thread: a bare
 query on the server's own session is answered in ~0.01 ms instead of ~0.1 ms on a
-loaded 2-core machine. The computation itself always runs in a worker thread, so an
-in-process client's timeout still holds while the planner computes.
+loaded 2-core machine.
+
+With ``compute_own_queries`` (``sgenv run``'s embedded planner) a plan/modes query
+from the server's own session whose scene is small (at most ``inline_max_contacts``
+contacts, as the bundled ones) is also computed in the querying thread, when a worker's
+turn is free (at most ``workers`` requests compute at once, worker threads and querying
+threads together): that saves the hand-off to a worker thread and back (two thread
+switches, ~0.1-0.3 ms on a loaded 2-core machine). Its deadline is checked as a worker
+checks it (``deadline_exceeded`` when it waited, or its answer was ready, past
+``deadline_ms``), and a bad request is answered ``bad_request`` before any computation.
+What differs is the caller's own timeout (``PlannerClient(timeout=...)``,
+``request(timeout=...)``): the querying thread is busy computing, so the call returns
+only once the computation ends (a small scene: milliseconds), with the answer, or with
+the timeout error when Zenoh's query timeout expired meanwhile (the late answer is then
+dropped). A bigger scene, a query from another session or no free turn -- and every
+query without ``compute_own_queries`` -- is computed by a worker thread, and the
+caller's timeout holds while it computes. Where zenoh-python lacks ``indirect=False``,
+own-session queries take the remote queries' path.
 
 Errors are sent as a Zenoh error reply whose payload is an
 :class:`~planner_service.service.messages.ErrorReply`. The network layer never does any
@@ -219,15 +235,15 @@ _FALLBACK_REPLY = ErrorReply(
 _FALLBACK_BYTES = encode(_FALLBACK_REPLY)
 
 
-def _in_querying_thread(callback: Any) -> Any:
+def _in_querying_thread(callback: Any) -> tuple[Any, bool]:
     """``callback`` as a Zenoh handler that runs in the thread delivering the query (for
     the server's own session: the querying thread), without a hand-off to Zenoh's
-    callback thread; where zenoh-python lacks that (unstable) option, ``callback``
-    itself (run in the callback thread, as for remote queries)."""
+    callback thread, and True; where zenoh-python lacks that (unstable) option,
+    ``callback`` itself (run in the callback thread, as for remote queries) and False."""
     try:
-        return zenoh.handlers.Callback(callback, indirect=False)
+        return zenoh.handlers.Callback(callback, indirect=False), True
     except TypeError:  # no `indirect` in this zenoh-python: the plain callback
-        return callback
+        return callback, False
 
 
 def _safe_peek(payload: bytes) -> str | None:
@@ -386,6 +402,8 @@ class PlannerServer:
         self._plain_results = type(self.planner) is LocalPlanner
         self._stats = _Stats()
         self._slots = threading.BoundedSemaphore(config.workers + config.queue_limit)
+        # Turns to compute: a worker thread's or a querying thread's (own session).
+        self._computing = threading.BoundedSemaphore(config.workers)
         self._in_flight = 0  # admitted and holding a slot
         self._answered = 0  # of those, the ones whose reply is decided (health excludes them)
         self._in_flight_lock = threading.Lock()
@@ -466,9 +484,14 @@ class PlannerServer:
             for suffix in (PLAN_SUFFIX, MODES_SUFFIX, HEALTH_SUFFIX):
                 key = f"{prefix}/{suffix}"
                 on_query = self._callback(key, suffix)
+                # The server's own session: in the querying thread, where a small scene
+                # is also computed (see the module docstring); else as a remote query.
+                own, direct = _in_querying_thread(
+                    self._callback(key, suffix, compute_here=cfg.compute_own_queries)
+                )
                 for origin, handler in (
                     (zenoh.Locality.REMOTE, on_query),
-                    (zenoh.Locality.SESSION_LOCAL, _in_querying_thread(on_query)),
+                    (zenoh.Locality.SESSION_LOCAL, own if direct else on_query),
                 ):
                     self._queryables.append(
                         self._session.declare_queryable(
@@ -613,7 +636,10 @@ class PlannerServer:
         )
 
     # ------------------------------------------------------------------ queries
-    def _callback(self, key: str, suffix: str):
+    def _callback(self, key: str, suffix: str, *, compute_here: bool = False):
+        """The query handler of ``key``; ``compute_here``: it runs in the querying thread
+        (the server's own session), which then computes a small scene itself."""
+
         def on_query(query: zenoh.Query) -> None:
             # Runs on a Zenoh thread: never raises, and every query gets exactly one
             # reply -- here (health, bad request, busy) or from a worker (_work).
@@ -626,9 +652,11 @@ class PlannerServer:
                     self._respond(query, key, self.health(), t_recv, None, count=False)
                     return
                 payload = query.payload.to_bytes() if query.payload is not None else b""
-                request, reply = self._admit(query, key, suffix, payload, t_recv, t_wall)
+                request, reply = self._admit(
+                    query, key, suffix, payload, t_recv, t_wall, compute_here
+                )
                 if reply is None:
-                    return  # a worker answers
+                    return  # answered by a worker, or by _work in this thread
             except Exception as exc:  # noqa: BLE001 - never into the Zenoh runtime
                 LOGGER.exception("query on %s: unexpected failure while dispatching", key)
                 reply = _error(
@@ -641,9 +669,18 @@ class PlannerServer:
         return on_query
 
     def _admit(
-        self, query: zenoh.Query, key: str, suffix: str, payload: bytes, t_recv: int, t_wall: int
+        self,
+        query: zenoh.Query,
+        key: str,
+        suffix: str,
+        payload: bytes,
+        t_recv: int,
+        t_wall: int,
+        compute_here: bool = False,
     ) -> tuple[Message | None, Message | None]:
-        """Decode and admit a plan/modes request: (request, reply now) or (request, None) if queued."""
+        """Decode and admit a plan/modes request: (request, reply now) or (request, None)
+        when it is queued for a worker or (``compute_here``: the querying thread of the
+        server's own session, a small scene, a free worker) already answered here."""
         try:
             request = self._decode(suffix, payload)
         except Exception as exc:  # noqa: BLE001 - whatever the payload does, it is bad input
@@ -677,10 +714,18 @@ class PlannerServer:
                 f"{BUSY}: {limit} requests in flight (workers + queue_limit); retry later",
                 rid,
             )
+        here = compute_here and self._small(request)  # before it holds anything
         pending = _Pending(query, key, request, t_recv, self._deadline(request))
         with self._in_flight_lock:
             self._in_flight += 1
             self._live.add(pending)
+        if here and self._computing.acquire(blocking=False):
+            # In the querying thread: no hand-off to a worker thread and back. It takes a
+            # worker's turn (at most ``workers`` requests compute at once), begins at
+            # once (no wait for the watchdog to cut short) and checks its deadline as a
+            # worker does; the caller's own timeout cannot interrupt it (see the docstring).
+            self._work(pending, computing=True)
+            return request, None
         try:
             assert self._pool is not None and self._watchdog is not None
             if pending.deadline_ns is not None:
@@ -743,8 +788,17 @@ class PlannerServer:
                 pending.request,
             )
 
-    def _work(self, pending: _Pending) -> None:
-        """A worker thread: compute and answer one admitted request (never raises)."""
+    def _small(self, request: PlanRequest | ModesRequest) -> bool:
+        """The scene has at most ``inline_max_contacts`` contacts (planned in a thread,
+        not in a planner process)."""
+        contacts = request.scene.get("contacts", {})
+        return sum(map(len, contacts.values())) <= self.config.inline_max_contacts
+
+    def _work(self, pending: _Pending, *, computing: bool = False) -> None:
+        """Compute and answer one admitted request (never raises): in a worker thread,
+        or (``computing``: its worker's turn already taken) in the querying thread."""
+        if not computing:
+            self._computing.acquire()  # a worker's turn (one may be computing in a query)
         try:
             if not pending.begin():
                 return  # answered while it waited (deadline, shutdown)
@@ -765,6 +819,7 @@ class PlannerServer:
         except Exception:  # noqa: BLE001
             LOGGER.exception("request on %s: could not be answered", pending.key)
         finally:
+            self._computing.release()
             self._release(pending)
 
     def _deadline(self, request: Message) -> float | None:
@@ -800,11 +855,7 @@ class PlannerServer:
         # (not the wait for a planner process that is being started)
         deadline_end = None if left_ms is None else time.monotonic() + left_ms / 1e3
         job = (method, request.scene, goal, kwargs)
-        contacts = request.scene.get("contacts", {})
-        inline = (
-            self.config.executor != "process"
-            or sum(map(len, contacts.values())) <= self.config.inline_max_contacts
-        )
+        inline = self.config.executor != "process" or self._small(request)
         try:
             outcome = self._execute(job, limit_ms, deadline_end, inline)
         except ProcessOverrun:

@@ -130,6 +130,14 @@ class ServiceConfig:
         ``process`` executor: scenes with at most this many contacts are planned in
         the worker thread (fast path, milliseconds; not stoppable, so kept small);
         0 sends every request to a planner process.
+    compute_own_queries : bool
+        Plan a query from the server's own session (a client in this process,
+        ``PlannerClient(session=server.session)``) in the querying thread when its
+        scene is small (``inline_max_contacts``) and a worker's turn is free, saving
+        the hand-off to a worker thread; the caller's timeout then cannot interrupt
+        the computation (see :mod:`planner_service.service.server`). Off by default;
+        ``sgenv run``'s embedded planner (lockstep with its simulation) turns it on.
+        Not a settings-file key: only an embedding program has own-session clients.
     zenoh_config_file : str or None
         Zenoh JSON5 configuration file under the session (TLS, authentication,
         access control; ``docs/security.md``). ``mode``/``listen``/``connect``/
@@ -154,6 +162,7 @@ class ServiceConfig:
     compute_limit_ms: ComputeLimit = DEFAULT_COMPUTE_LIMIT_MS
     inline_max_contacts: InlineContacts = DEFAULT_INLINE_MAX_CONTACTS
     zenoh_config_file: Text | None = None
+    compute_own_queries: bool = False
 
     def __post_init__(self) -> None:
         check_dataclass(self, ServiceSettingsError)
