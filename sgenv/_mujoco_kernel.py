@@ -135,11 +135,13 @@ def hold_loop(
     law: np.ndarray,
     state: np.ndarray,
     bad: np.ndarray,
+    trace: np.ndarray,
 ) -> int:
     """``steps`` control steps of MujocoWorld.hold; returns the steps done.
 
     ``state`` (:data:`sgenv.mujoco_loop.STATE`) is read and updated in place;
-    ``bad`` gets (1, vx, vy, w) of a twist that is not finite (that step not done).
+    ``bad`` gets (1, vx, vy, w) of a twist that is not finite (that step not done);
+    row k of ``trace``, if it has one, the wrist reading of step k.
     """
     k, m, inertia, wdt = motion[0], motion[1], motion[2], motion[3]
     series, reach, speed, dt = motion[4], motion[5], motion[6], motion[7]
@@ -170,6 +172,8 @@ def hold_loop(
             tau = inertia * (rate2 - last2) / wdt - tcz
             c, s = math.cos(ha), math.sin(ha)
             rfx, rfy, rtau = c * fx + s * fy, -s * fx + c * fy, tau
+        if done < trace.shape[0]:
+            trace[done, 0], trace[done, 1], trace[done, 2] = rfx, rfy, rtau
         # the law (HybridForceVelocityController.law)
         if not have_filtered:
             fl0, fl1, fl2 = rfx, rfy, rtau

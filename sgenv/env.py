@@ -85,6 +85,7 @@ import gymnasium as gym
 import msgspec
 import numpy as np
 from gymnasium import spaces
+from gymnasium.utils import seeding
 
 from planner_service.core.errors import SettingsError, check_dataclass
 from planner_service.core.hfvc import ACTION_KEYS, Hfvc
@@ -133,9 +134,18 @@ _MIN_SINGULAR_VALUE = 1e-3
 # An R_a orthonormal within this (max |R R^T - I|) is used as given (the planner's
 # are, to round-off), so the executed command is exactly the planner's.
 _ORTHONORMAL_AS_IS = 1e-12
+# Bound on the difference between two evaluations of an entry of R R^T (plain floats
+# and BLAS, in any summation order, with or without fused multiply-adds): three
+# products of entries <= MAX_ROTATION_ENTRY, each evaluation within ~3 units in the last
+# place of their sum (<= 3 (1 + 1e-9)^2) of the exact value, ~2e-15; 1e-14 leaves 5x.
+_ROUND_OFF_MARGIN = 1e-14
 _EYE3 = np.eye(3)
+_Rows = tuple[list[float], list[float], list[float]]  # R_a's rows as plain floats
 
 _OBS_VECTORS = ("hand_pose", "hand_twist", "hand_wrench", "object_pose", "object_twist")
+# Mode strings whose observation codes an env keeps: 4^4 = 256 covers every mode of
+# the bundled scenes' four contacts; a longer episode of more contacts computes the rest.
+_MODE_CODE_CACHE = 256
 
 # The preload is reached when the wrist force along the grasp normal, averaged over one
 # control period, is within this fraction of K_F: 3 % = 0.45 N at the bundled 15 N,
@@ -230,8 +240,8 @@ def parse_action(action: Any, characteristic_length: float) -> Hfvc:
     """
     plain = _plain_action(action)  # what Hfvc.to_action gives, checked with plain floats
     if plain is not None:
-        R, n_af, omega, eta = plain
-        return _hfvc_of(R, n_af, omega, eta, characteristic_length)
+        R, n_af, omega, eta, rows = plain
+        return _hfvc_of(R, n_af, omega, eta, characteristic_length, rows)
     if not isinstance(action, Mapping):
         raise ValueError(
             f"action: expected a dict with keys {', '.join(ACTION_KEYS)}, got {type(action).__name__}"
@@ -269,18 +279,26 @@ def parse_action(action: Any, characteristic_length: float) -> Hfvc:
     return _hfvc_of(R, n_af, omega, eta, characteristic_length)
 
 
-def _plain_action(action: Any) -> tuple[np.ndarray, int, np.ndarray, np.ndarray] | None:
+def _plain_action(action: Any) -> tuple[np.ndarray, int, np.ndarray, np.ndarray, _Rows] | None:
     """The fields of a valid action in :meth:`Hfvc.to_action`'s exact form, else None.
 
     A dict of the four keys, float64 arrays of the shapes and an int ``n_af``, whose
     entries pass :func:`parse_action`'s bounds (compared as plain floats: NaN and inf
-    fail them); anything else (None) goes through :func:`parse_action`'s checks,
-    which also word the errors.
+    fail them), and R_a's rows as plain floats; anything else (None) goes through
+    :func:`parse_action`'s checks, which also word the errors.
     """
+    fields = _plain_fields(action)
+    return None if fields is None else _in_bounds(*fields)
+
+
+def _plain_fields(action: Any) -> tuple[np.ndarray, int, np.ndarray, np.ndarray] | None:
+    """``R_a, n_af, omega_av, eta_af`` of an action of :meth:`Hfvc.to_action`'s types and
+    shapes (:func:`_plain_action`, bounds not checked), else None."""
     if type(action) is not dict or len(action) != len(ACTION_KEYS):
         return None
     try:
-        R, n_af, omega, eta = (action[key] for key in ACTION_KEYS)
+        R, n_af = action["R_a"], action["n_af"]
+        omega, eta = action["omega_av"], action["eta_af"]
     except KeyError:
         return None
     if not (
@@ -297,6 +315,13 @@ def _plain_action(action: Any) -> tuple[np.ndarray, int, np.ndarray, np.ndarray]
         and eta.shape == (3,)
     ):
         return None
+    return R, n_af, omega, eta
+
+
+def _in_bounds(
+    R: np.ndarray, n_af: int, omega: np.ndarray, eta: np.ndarray
+) -> tuple[np.ndarray, int, np.ndarray, np.ndarray, _Rows] | None:
+    """:func:`_plain_fields`' fields and R_a's rows if within the action bounds, else None."""
     (r0, r1, r2), w, f = R.tolist(), omega.tolist(), eta.tolist()
     top, speed, force = MAX_ROTATION_ENTRY, MAX_SCALED_SPEED, MAX_FORCE
     for v in (*r0, *r1, *r2):
@@ -308,14 +333,44 @@ def _plain_action(action: Any) -> tuple[np.ndarray, int, np.ndarray, np.ndarray]
     for v in f:
         if not -force <= v <= force:
             return None
-    return R, n_af, omega, eta
+    return R, n_af, omega, eta, (r0, r1, r2)
+
+
+def _orthonormal_as_is(R: np.ndarray, rows: _Rows | None = None) -> bool:
+    """``max |R R^T - I| <= _ORTHONORMAL_AS_IS``, numpy's ``R @ R.T`` deciding.
+
+    With ``rows`` (R's rows as plain floats) the six distinct entries are summed as
+    plain floats first; they differ from numpy's (BLAS: another summation order,
+    fused multiply-adds) by less than ``_ROUND_OFF_MARGIN``, so only an error within
+    that margin of the bound needs numpy's product.
+    """
+    if rows is not None:
+        (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = rows
+        err = max(
+            abs(a0 * a0 + a1 * a1 + a2 * a2 - 1.0),
+            abs(b0 * b0 + b1 * b1 + b2 * b2 - 1.0),
+            abs(c0 * c0 + c1 * c1 + c2 * c2 - 1.0),
+            abs(a0 * b0 + a1 * b1 + a2 * b2),
+            abs(a0 * c0 + a1 * c1 + a2 * c2),
+            abs(b0 * c0 + b1 * c1 + b2 * c2),
+        )
+        if err <= _ORTHONORMAL_AS_IS - _ROUND_OFF_MARGIN:
+            return True
+        if err > _ORTHONORMAL_AS_IS + _ROUND_OFF_MARGIN:
+            return False
+    return float(np.abs(R @ R.T - _EYE3).max()) <= _ORTHONORMAL_AS_IS
 
 
 def _hfvc_of(
-    R: np.ndarray, n_af: int, omega: np.ndarray, eta: np.ndarray, characteristic_length: float
+    R: np.ndarray,
+    n_af: int,
+    omega: np.ndarray,
+    eta: np.ndarray,
+    characteristic_length: float,
+    rows: _Rows | None = None,
 ) -> Hfvc:
     """The Hfvc of a checked action (:func:`parse_action`); R_a made orthonormal if need be."""
-    if float(np.abs(R @ R.T - _EYE3).max()) > _ORTHONORMAL_AS_IS:
+    if not _orthonormal_as_is(R, rows):
         u, s, vt = np.linalg.svd(R)
         if s[-1] < _MIN_SINGULAR_VALUE:
             raise ValueError(f"action.R_a: must be full rank (smallest singular value {s[-1]:.3g})")
@@ -450,14 +505,42 @@ class SharedGraspEnv(gym.Env):
         self.run: _tasks.TaskRun | None = None
         self._task_start = 0.0  # sim time at the end of the preload (s)
         self._steps = 0
+        self._preload_command: Hfvc | None = None  # made at the first reset
+        # the last plain action's bits (R_a, omega_av, eta_af, n_af) and its Hfvc (_command)
+        self._last_key: bytes | None = None
+        self._last_command: Hfvc | None = None
+        self._mode_codes: dict[str, np.ndarray] = {}  # observation codes of mode strings
 
     # ------------------------------------------------------------------ gym API
+    # gymnasium's Env.reset(seed=...) makes np_random at once (seeding.np_random: a
+    # SeedSequence and a PCG64, tens of us per reset); this env draws nothing from it,
+    # so the generator of a reset's seed is made when first read. gymnasium reads and
+    # writes it as ``_np_random`` (np_random, its env checker).
+    _pending_seed: int | None = None
+    _generator: np.random.Generator | None = None
+
+    @property
+    def _np_random(self) -> np.random.Generator | None:
+        if self._pending_seed is not None:  # = Env.reset(seed=...)'s
+            self._generator, self._np_random_seed = seeding.np_random(self._pending_seed)
+            self._pending_seed = None
+        return self._generator
+
+    @_np_random.setter
+    def _np_random(self, value: np.random.Generator | None) -> None:
+        self._generator, self._pending_seed = value, None
+
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Rebuild the scene's initial state (deterministic for a seed)."""
-        super().reset(seed=seed)
-        self.state = self.sim.reset(seed=seed, disturbance_clock=False)  # started after the preload
+        if seed is not None:  # Env.reset(seed=seed), the generator made when first read
+            if not (isinstance(seed, int) and seed >= 0):
+                seeding.np_random(seed)  # raises gymnasium's error for this seed
+            self._pending_seed = self._np_random_seed = seed  # SeedSequence(seed).entropy
+        # the disturbance clock starts after the preload; _press measures the state
+        self.sim.restart(seed=seed, disturbance_clock=False)
         self.controller.reset()
         preload = self._press()
+        assert self.state is not None
         self._task_start = self.state.time
         self.sim.start_disturbance_clock()  # a perturbation's impulse is timed from here
         self.run = _tasks.TaskRun(
@@ -473,7 +556,7 @@ class SharedGraspEnv(gym.Env):
         """Hold the action's HFVC for one control period."""
         if self.state is None:
             raise RuntimeError("call reset() before step()")
-        command = parse_action(action, self.sim.characteristic_length)
+        command = self._command(action)
         plan, self._plan = self._plan, None
         self._shown_plan = plan
         state = execute(self.sim, self.controller, command, self.control_period)
@@ -603,33 +686,50 @@ class SharedGraspEnv(gym.Env):
         )
 
     # ------------------------------------------------------------------ preload
+    def _command(self, action: Any) -> Hfvc:
+        """:func:`parse_action` of a step's action; a plain action (:func:`_plain_fields`)
+        of the same bits as the last one (a held plan) gives the last one's Hfvc."""
+        fields = _plain_fields(action)
+        if fields is None:
+            return parse_action(action, self.sim.characteristic_length)
+        R, n_af, omega, eta = fields
+        key = R.tobytes() + omega.tobytes() + eta.tobytes() + bytes((n_af,))  # fixed lengths
+        if key == self._last_key:
+            assert self._last_command is not None
+            return self._last_command
+        plain = _in_bounds(R, n_af, omega, eta)
+        if plain is None:  # out of bounds: parse_action words the error
+            return parse_action(action, self.sim.characteristic_length)
+        command = _hfvc_of(R, n_af, omega, eta, self.sim.characteristic_length, plain[4])
+        self._last_key, self._last_command = key, command
+        return command
+
     def _press(self) -> dict[str, Any]:
-        """Press to K_F along the grasp normal (module docstring, "Preload"); the reset info entries."""
-        assert self.state is not None
+        """Press to K_F along the grasp normal (module docstring, "Preload"); the reset info
+        entries. Sets :attr:`state` (measured after the preload)."""
         target = self.initial_scene.force_magnitude
         n = self.grasp_normal
         if not self.preload.enabled:
+            self.state = self.sim.state()
             return {
                 "preload_duration": 0.0,
                 "preload_force": float(self.state.hand_wrench[:2] @ n),
                 "preload_reached": False,
             }
-        L = self.sim.characteristic_length
-        # one force row, K_F along the normal; tangent and rotation held still (scaled rows)
-        R = np.array([[n[0], n[1], 0.0], [-n[1], n[0], 0.0], [0.0, 0.0, 1.0]])
-        command = Hfvc.from_scaled(R, 1, np.zeros(2), np.array([target]), L)
+        if self._preload_command is None:  # the same for every reset
+            L = self.sim.characteristic_length
+            # one force row, K_F along the normal; tangent and rotation held still (scaled rows)
+            R = np.array([[n[0], n[1], 0.0], [-n[1], n[0], 0.0], [0.0, 0.0, 1.0]])
+            self._preload_command = Hfvc.from_scaled(R, 1, np.zeros(2), np.array([target]), L)
+        command = self._preload_command
         steps = max(1, int(round(self.control_period / self.sim.time_step)))
         nx, ny = float(n[0]), float(n[1])
         start, force, reached = self.sim.time, 0.0, False
-        law, readings = self.controller.law(command), []
-
-        def pressing(wrench: tuple[float, float, float]) -> tuple[float, float, float]:
-            readings.append(wrench)  # the reading before each step
-            return law(wrench)
-
+        law = self.controller.law(command)
+        readings: list[tuple[float, float, float]] = []
         while self.sim.time - start < self.preload.max_duration - 1e-9:
             readings.clear()
-            self.sim.hold(pressing, steps)
+            self.sim.hold(law, steps, readings)  # and the reading before each step
             readings.append(self.sim.hand_wrench_tuple())
             normal = 0.0
             for fx, fy, _ in readings[1:]:  # the reading after each step
@@ -668,15 +768,28 @@ class SharedGraspEnv(gym.Env):
         )
 
     def _observation(self, state: SimState) -> dict[str, np.ndarray]:
-        obs = {
-            key: np.asarray(getattr(state, key), dtype=np.float64).copy() for key in _OBS_VECTORS
+        # fresh float64 copies (np.array copies), in _OBS_VECTORS order; the contact
+        # forces as SimState.contact_normal_forces / contact_tangential_forces, as float64
+        contacts = state.contacts
+        codes = self._mode_codes.get(state.mode)
+        if codes is None:
+            codes = np.array([MODE_CODES[c] for c in state.mode], dtype=np.int64)
+            if len(self._mode_codes) < _MODE_CODE_CACHE:
+                self._mode_codes[state.mode] = codes
+        return {
+            "hand_pose": np.array(state.hand_pose, dtype=np.float64),
+            "hand_twist": np.array(state.hand_twist, dtype=np.float64),
+            "hand_wrench": np.array(state.hand_wrench, dtype=np.float64),
+            "object_pose": np.array(state.object_pose, dtype=np.float64),
+            "object_twist": np.array(state.object_twist, dtype=np.float64),
+            "contact_normal_force": np.maximum(
+                np.array([c.normal_force for c in contacts], dtype=np.float64), 0.0
+            ),
+            "contact_tangential_force": np.array(
+                [c.tangential_force for c in contacts], dtype=np.float64
+            ),
+            "contact_mode": codes.copy(),
         }
-        obs["contact_normal_force"] = np.maximum(
-            state.contact_normal_forces.astype(np.float64), 0.0
-        )
-        obs["contact_tangential_force"] = state.contact_tangential_forces.astype(np.float64)
-        obs["contact_mode"] = np.array([MODE_CODES[c] for c in state.mode], dtype=np.int64)
-        return obs
 
     def _info(
         self, state: SimState, plan: dict[str, Any] | None, status: _tasks.TaskStatus | None

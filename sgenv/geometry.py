@@ -184,6 +184,7 @@ _CORNER_SIGNS = ((-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0))
 #: Face names and their outward normals in the box frame.
 FACE_NAMES = ("bottom", "right", "top", "left")
 _FACE_OUTWARD = ((0.0, -1.0), (1.0, 0.0), (0.0, 1.0), (-1.0, 0.0))
+_PALM_CORNERS = tuple(f"palm:box.{c}" for c in CORNER_NAMES)  # their contacts' names
 
 ENVIRONMENT = "environment"
 HAND = "hand"
@@ -243,6 +244,43 @@ class NamedContact:
     friction: float
     distance: float
     surface: int = -1
+
+
+def _named_contact(
+    name: str,
+    group: str,
+    body: str,
+    position: tuple[float, float],
+    normal: tuple[float, float],
+    friction: float,
+    distance: float,
+    surface: int = -1,
+) -> NamedContact:
+    """``NamedContact(...)``, made as ``copy.copy`` makes one: its ``__dict__`` at once.
+
+    The frozen dataclass's ``__init__`` sets each field by ``object.__setattr__``; a
+    detection makes a few per control period. The same instance (``NamedContact`` has
+    no ``__post_init__``; tests/test_period_fast_paths.py).
+    """
+    obj = _NEW(NamedContact)
+    _SETATTR(
+        obj,
+        "__dict__",
+        {
+            "name": name,
+            "group": group,
+            "body": body,
+            "position": position,
+            "normal": normal,
+            "friction": friction,
+            "distance": distance,
+            "surface": surface,
+        },
+    )
+    return obj
+
+
+_NEW, _SETATTR = object.__new__, object.__setattr__
 
 
 def _rot(angle: float) -> tuple[float, float]:
@@ -314,32 +352,32 @@ class ContactModel:
         self, object_pose: PoseLike, hand_pose: PoseLike, gap: float = DEFAULT_CONTACT_GAP
     ) -> tuple[NamedContact, ...]:
         """The touching features at these poses (x, y, angle in W), in mode-string order."""
-        ox, oy, oa = (float(v) for v in object_pose[:3])
-        hx, hy, ha = (float(v) for v in hand_pose[:3])
-        oc, os_ = _rot(oa)
-        hc, hs = _rot(ha)
+        # plain unpacking and floats (a detection per control period)
+        ox, oy, oa = object_pose[:3]
+        hx, hy, ha = hand_pose[:3]
+        ox, oy, oa, hx, hy, ha = float(ox), float(oy), float(oa), float(hx), float(hy), float(ha)
+        oc, os_ = math.cos(oa), math.sin(oa)  # _rot
+        hc, hs = math.cos(ha), math.sin(ha)
         a, b = self.half_size
         corners = [
             (ox + oc * sx * a - os_ * sy * b, oy + os_ * sx * a + oc * sy * b)
             for sx, sy in _CORNER_SIGNS
         ]
         env: list[NamedContact] = []
-        for k, surf in enumerate(self.surfaces):
+        for k, (surf, names) in enumerate(zip(self.surfaces, self._feature_names, strict=True)):
             (qx, qy), (nx, ny) = surf.point, surf.normal
             if surf.points:
-                features = [
-                    (f"{surf.name}:box.p{i}", (ox + oc * px - os_ * py, oy + os_ * px + oc * py))
-                    for i, (px, py) in surf.points
+                points = [
+                    (ox + oc * px - os_ * py, oy + os_ * px + oc * py)
+                    for _, (px, py) in surf.points
                 ]
             else:
-                features = [
-                    (f"{surf.name}:box.{CORNER_NAMES[i]}", c) for i, c in enumerate(corners)
-                ]
-            for name, (px, py) in features:
+                points = corners
+            for name, (px, py) in zip(names, points, strict=True):
                 d = (px - qx) * nx + (py - qy) * ny
                 if d <= gap:
                     env.append(
-                        NamedContact(
+                        _named_contact(
                             name, ENVIRONMENT, "table", (px, py), (nx, ny), surf.friction, d, k
                         )
                     )
@@ -355,9 +393,26 @@ class ContactModel:
         """Each initial name's place in the mode string (read by every detection)."""
         return {name: i for i, name in enumerate(self.initial_names)}
 
+    @functools.cached_property
+    def _feature_names(self) -> tuple[tuple[str, ...], ...]:
+        """Per table surface the names of its features (its points, else the box corners)."""
+        return tuple(
+            tuple(f"{s.name}:box.p{i}" for i, _ in s.points)
+            if s.points
+            else tuple(f"{s.name}:box.{c}" for c in CORNER_NAMES)
+            for s in self.surfaces
+        )
+
     def _ordered(self, contacts: list[NamedContact]) -> tuple[NamedContact, ...]:
+        """First the initial scene's contacts in scene order, then the others by name."""
+        if len(contacts) < 2:
+            return tuple(contacts)
         rank = self._rank
-        first = sorted((c for c in contacts if c.name in rank), key=lambda c: rank[c.name])
+        first = [c for c in contacts if c.name in rank]
+        if len(first) == len(contacts):  # the usual case: all of them initial contacts
+            first.sort(key=lambda c: rank[c.name])
+            return tuple(first)
+        first.sort(key=lambda c: rank[c.name])
         rest = sorted((c for c in contacts if c.name not in rank), key=lambda c: c.name)
         return tuple(first + rest)
 
@@ -382,16 +437,20 @@ class ContactModel:
                 and -EXTENT_TOLERANCE <= s <= length + EXTENT_TOLERANCE
             ):
                 on_palm.append(
-                    NamedContact(
-                        f"palm:box.{CORNER_NAMES[i]}", HAND, "palm", (cx, cy), (nx, ny), mu, d
-                    )
+                    _named_contact(_PALM_CORNERS[i], HAND, "palm", (cx, cy), (nx, ny), mu, d)
                 )
         out = list(on_palm)
         a, b = self.half_size
         merge = MERGE_RADIUS + gap
+        hypot = math.hypot
         for j, (ex, ey) in enumerate(ends):  # palm ends on box faces
-            if any(math.hypot(ex - c.position[0], ey - c.position[1]) <= merge for c in on_palm):
-                continue  # that corner's contact
+            merged = False
+            for c in on_palm:
+                if hypot(ex - c.position[0], ey - c.position[1]) <= merge:
+                    merged = True  # that corner's contact
+                    break
+            if merged:
+                continue
             face = _face_of_point(ex - ox, ey - oy, oc, os_, a, b)
             if face is None:
                 continue
@@ -400,7 +459,7 @@ class ContactModel:
                 mx, my = _FACE_OUTWARD[f]
                 normal = (-(oc * mx - os_ * my), -(os_ * mx + oc * my))
                 out.append(
-                    NamedContact(
+                    _named_contact(
                         f"palm.e{j}:box.{FACE_NAMES[f]}", HAND, "palm", (ex, ey), normal, mu, d
                     )
                 )
@@ -429,7 +488,7 @@ class ContactModel:
             nlx, nly = -_FACE_OUTWARD[f][0], -_FACE_OUTWARD[f][1]
         nx, ny = oc * nlx - os_ * nly, os_ * nlx + oc * nly
         return [
-            NamedContact(
+            _named_contact(
                 name,
                 HAND,
                 "finger",

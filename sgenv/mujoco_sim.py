@@ -151,6 +151,7 @@ HAND_INERTIA = 10.0
 _PAIR_SPIN_ROLL = "0 0 0"
 
 _ZERO = (0.0, 0.0, 0.0)
+_NO_TRACE = np.empty((0, 3))  # the compiled loop's readings when nobody asked for them
 
 # qpos / qvel addresses: the object's three joints first, then the hand's
 _OBJECT, _HAND = 0, 3
@@ -516,6 +517,7 @@ class MujocoWorld:
         dt: float,
         steps: int,
         reading: tuple[float, float, float] | None,
+        readings: list[tuple[float, float, float]] | None = None,
     ) -> tuple[int, tuple[float, float, float] | None]:
         """``steps`` control steps in one loop (:meth:`sgenv.sim.SharedGraspSim.hold`).
 
@@ -538,13 +540,13 @@ class MujocoWorld:
         """
         terms = getattr(law, "terms", None)
         if terms is None:
-            return self._hold_python(law, reference, dt, steps, reading)
+            return self._hold_python(law, reference, dt, steps, reading, readings)
         loop = compiled_hold()
         if loop is not None:
-            return self._hold_compiled(loop, law, terms, reference, dt, steps, reading)
+            return self._hold_compiled(loop, law, terms, reference, dt, steps, reading, readings)
         t0 = time.perf_counter()
         try:
-            return self._hold_python(law, reference, dt, steps, reading)
+            return self._hold_python(law, reference, dt, steps, reading, readings)
         finally:
             compiled_hold(time.perf_counter() - t0)  # toward the lazy policy's switch
 
@@ -557,6 +559,7 @@ class MujocoWorld:
         dt: float,
         steps: int,
         reading: tuple[float, float, float] | None,
+        readings: list[tuple[float, float, float]] | None = None,
     ) -> tuple[int, tuple[float, float, float] | None]:
         """:meth:`hold` in the compiled loop: this world's state in and out of its arrays."""
         controller = law.controller  # type: ignore[attr-defined]
@@ -583,6 +586,7 @@ class MujocoWorld:
             dims[:] = self._dims
         self._loop_motion[7] = dt
         bad = self._loop_bad
+        trace = _NO_TRACE if readings is None else np.empty((steps, 3))
         done = loop(
             self._model_address,
             self._data_address,
@@ -605,7 +609,10 @@ class MujocoWorld:
             pack_law(terms),
             state,
             bad,
+            trace,
         )
+        if readings is not None:  # the reading of each step begun (a bad one's too)
+            readings.extend(map(tuple, trace[: done + (1 if bad[0] else 0)].tolist()))
         v = state.tolist()
         reference[0], reference[1], reference[2] = v[0], v[1], v[2]
         self._rate, self._last_rate, self._wrench = (
@@ -633,6 +640,7 @@ class MujocoWorld:
         dt: float,
         steps: int,
         reading: tuple[float, float, float] | None,
+        readings: list[tuple[float, float, float]] | None = None,
     ) -> tuple[int, tuple[float, float, float] | None]:
         """:meth:`hold` in Python (any ``law``)."""
         x, y, a = reference
@@ -655,6 +663,8 @@ class MujocoWorld:
                 tau = inertia * (r2 - l2) / wdt - tcz
                 c, s = cos(ha), sin(ha)
                 reading = (c * fx + s * fy, -s * fx + c * fy, tau)
+            if readings is not None:
+                readings.append(reading)
             vx, vy, w = law(reading)
             if (vx - vx) + (vy - vy) + (w - w) != 0.0:  # NaN or inf (finite: 0.0)
                 bad = (vx, vy, w)

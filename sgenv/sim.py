@@ -481,6 +481,22 @@ class _Surface:
     contact_indices: tuple[int, ...]
 
 
+def _contact_state(fields: dict[str, Any]) -> ContactState:
+    """``ContactState(**fields)``, made as ``copy.copy`` makes one: its ``__dict__`` at once.
+
+    The frozen dataclass's ``__init__`` sets each field by ``object.__setattr__``; a
+    measurement makes ~8 contact states per control period. ``fields`` has every field
+    (``ContactState`` has no defaults and no ``__post_init__``): the same instance
+    (tests/test_period_fast_paths.py).
+    """
+    obj = _NEW(ContactState)
+    _SETATTR(obj, "__dict__", fields)
+    return obj
+
+
+_NEW, _SETATTR = object.__new__, object.__setattr__
+
+
 def _fail(scene: Scene, reason: str) -> SimBuildError:
     return SimBuildError(f"{scene.name}: cannot simulate: {' '.join(reason.split())}")
 
@@ -681,6 +697,10 @@ class SharedGraspSim:
     """
 
     _clock0: int | None  # step at which the disturbance clock started (None: not yet)
+    # made by _make_constants (once per scene, config and disturbance)
+    _specs_for: bytes | None  # the start pose of _specs
+    _initial_names: tuple[str, ...]
+    _delay: int
 
     def __init__(
         self,
@@ -697,7 +717,8 @@ class SharedGraspSim:
         self._world = _make_world(
             scene, self.config, _world_spec(scene, self.config, self._surfaces)
         )
-        self._rng = np.random.default_rng(seed)
+        self._seed(seed)
+        self._made_for: tuple[Scene, SimConfig, SimDisturbance] | None = None
         self._build()
 
     @classmethod
@@ -767,12 +788,28 @@ class SharedGraspSim:
             Start the clock of the disturbance's impulse now (default); False: no
             impulse until :meth:`start_disturbance_clock` (the env: at the task start).
         """
+        self.restart(seed, disturbance_clock=disturbance_clock)
+        return self.state()
+
+    def restart(self, seed: int | None = None, *, disturbance_clock: bool = True) -> None:
+        """:meth:`reset` without measuring the state (one :meth:`state` less when the
+        caller acts before it measures, as the env's preload does)."""
         if seed is not None:
-            self._rng = np.random.default_rng(seed)
+            self._seed(seed)
         self._build()
         if not disturbance_clock:
             self._clock0 = None
-        return self.state()
+
+    def _seed(self, seed: int | None) -> None:
+        """Seed the noise generator; it is made when first drawn from (most runs draw nothing)."""
+        self._rng: np.random.Generator | None = None
+        self._rng_seed = seed
+
+    def _generator(self) -> np.random.Generator:
+        """The seeded noise generator (``np.random.default_rng(seed)`` at its first use)."""
+        if self._rng is None:
+            self._rng = np.random.default_rng(self._rng_seed)
+        return self._rng
 
     def close(self) -> None:
         """Release the engine (idempotent)."""
@@ -799,20 +836,79 @@ class SharedGraspSim:
         box = scene.object
         assert box is not None
         self._steps = 0
-        pose0 = np.array([*box.pose.position, box.pose.angle], dtype=float)
-        noise = np.asarray(cfg.object_pose_noise, dtype=float)
-        if noise.any():
-            pose0 = pose0 + self._rng.normal(0.0, 1.0, 3) * noise
+        made = self._made_for
+        if (
+            made is None
+            or made[0] is not scene
+            or made[1] is not cfg
+            or made[2] is not self.disturbance
+        ):
+            self._make_constants()  # once per scene, config and disturbance, not every reset
+            self._made_for = (scene, cfg, self.disturbance)
+        pose0 = self._pose0
+        if self._pose_noisy:
+            pose0 = pose0 + self._generator().normal(0.0, 1.0, 3) * self._pose_noise
         self._object_start = pose0
-        self._world.build([float(v) for v in pose0])
-        hand0 = np.array([*scene.hand.position, scene.hand.angle], dtype=float)
-        self._reference = [float(v) for v in hand0]
+        self._world.build(pose0.tolist())  # plain floats
+        self._reference = list(self._hand0)
+        start = pose0.tobytes()
+        if self._specs_for != start:  # the features in the bodies' frames, at this start
+            self._specs = self._contact_specs(pose0)
+            self._specs_for = start
+            # each with its ContactState name and its geometry name (sgenv.geometry)
+            self._named_specs = tuple(
+                zip(self._specs, [s.name for s in self._specs], self._initial_names, strict=True)
+            )
+        self._wrench, self._wrench_step = (0.0, 0.0, 0.0), -1
+        self._clock0 = 0  # step at which the disturbance clock started (None: not yet)
+        self._history: collections.deque[tuple[float, float, float]] = collections.deque(
+            [(0.0, 0.0, 0.0)] * (self._delay + 1), maxlen=self._delay + 1
+        )
 
-        # scene contacts: feature points carried by the object (table contacts, palm
-        # contacts at the box's corners/faces) or by the hand (the fingertip)
+    def _make_constants(self) -> None:
+        """What :meth:`_build` needs of the scene, config and disturbance alone."""
+        scene, cfg = self.scene, self.config
+        box = scene.object
+        assert box is not None
+        self._pose0 = np.array([*box.pose.position, box.pose.angle], dtype=float)
+        self._pose0.flags.writeable = False  # shared by the resets without pose noise
+        self._pose_noise = np.asarray(cfg.object_pose_noise, dtype=float)
+        self._pose_noisy = bool(self._pose_noise.any())
+        hand0 = np.array([*scene.hand.position, scene.hand.angle], dtype=float)
+        self._hand0 = tuple(float(v) for v in hand0)
+        self._specs_for = None
+        # the contacts of the moment are detected from the exact geometry (sgenv.geometry)
+        self._contact_model = ContactModel.of(scene, cfg.finger_radius, cfg.palm_width)
+        self._initial_names = self._contact_model.initial_names
+        # the nominal normal (W) of each hand contact in H, for a separated one
+        self._hand_normals = scene.hand_normals
+        # the bodies a point of the engine can touch the object with: table slabs, the hand
+        self._bodies = (*range(len(self._surfaces)), HAND)
+        # an engine's point farther than this from every contact of the moment is unmodeled
+        self._assign_radius = 0.25 * min(box.size)
+        self._noise = np.asarray(cfg.sensor_noise, dtype=float)
+        self._noisy = bool(self._noise.any())
+        # the disturbance (SimDisturbance): wrenches on the object, sensor bias and delay
+        dist = self.disturbance
+        self._push = any(dist.external_wrench) or (
+            any(dist.impulse_wrench) and dist.impulse_duration > 0
+        )
+        self._impulse_steps = (
+            int(round(dist.impulse_start / cfg.time_step)),
+            int(round(dist.impulse_duration / cfg.time_step)),
+        )
+        self._bias = tuple(float(v) for v in dist.sensor_bias)
+        self._biased = any(self._bias)
+        self._turn = (math.cos(dist.sensor_rotation), math.sin(dist.sensor_rotation))
+        self._turned = dist.sensor_rotation != 0.0
+        self._delay = int(dist.sensor_delay_steps)
+
+    def _contact_specs(self, obj_pose: np.ndarray) -> list[_ContactSpec]:
+        """The initial scene's contact features, carried by the object (table contacts,
+        palm contacts at the box's corners/faces) or by the hand (the fingertip)."""
+        scene = self.scene
         pos_h = scene.hand_positions
-        obj_pose = self._object_start
-        hand_pose = _Pose2.from_array(hand0)
+        hand_pose = _Pose2(*self._hand0)
         specs: list[_ContactSpec] = []
         for k, surf in enumerate(self._surfaces):
             for i in surf.contact_indices:
@@ -826,33 +922,7 @@ class SharedGraspSim:
             else:
                 p_w = hand_pose.apply(p_h)
                 specs.append(_ContactSpec(i, "hand", -1, _to_local(obj_pose, p_w), False))
-        self._specs = specs
-        # the contacts of the moment are detected from the exact geometry (sgenv.geometry)
-        self._contact_model = ContactModel.of(scene, cfg.finger_radius, cfg.palm_width)
-        self._initial_names = self._contact_model.initial_names
-        # an engine's point farther than this from every contact of the moment is unmodeled
-        self._assign_radius = 0.25 * min(box.size)
-        self._wrench, self._wrench_step = (0.0, 0.0, 0.0), -1
-        self._noise = np.asarray(cfg.sensor_noise, dtype=float)
-        self._noisy = bool(self._noise.any())
-        # the disturbance (SimDisturbance): wrenches on the object, sensor bias and delay
-        dist = self.disturbance
-        self._clock0 = 0  # step at which the disturbance clock started (None: not yet)
-        self._push = any(dist.external_wrench) or (
-            any(dist.impulse_wrench) and dist.impulse_duration > 0
-        )
-        self._impulse_steps = (
-            int(round(dist.impulse_start / cfg.time_step)),
-            int(round(dist.impulse_duration / cfg.time_step)),
-        )
-        self._bias = tuple(float(v) for v in dist.sensor_bias)
-        self._biased = any(self._bias)
-        self._turn = (math.cos(dist.sensor_rotation), math.sin(dist.sensor_rotation))
-        self._turned = dist.sensor_rotation != 0.0
-        self._delay = int(dist.sensor_delay_steps)
-        self._history: collections.deque[tuple[float, float, float]] = collections.deque(
-            [(0.0, 0.0, 0.0)] * (self._delay + 1), maxlen=self._delay + 1
-        )
+        return specs
 
     def start_disturbance_clock(self) -> None:
         """Count the impulse's time (:attr:`SimDisturbance.impulse_start`) from now."""
@@ -911,7 +981,10 @@ class SharedGraspSim:
             self._history.append(self._true_wrench())
 
     def hold(
-        self, law: Callable[[tuple[float, float, float]], Sequence[float]], steps: int
+        self,
+        law: Callable[[tuple[float, float, float]], Sequence[float]],
+        steps: int,
+        readings: list[tuple[float, float, float]] | None = None,
     ) -> None:
         """``steps`` times ``step(law(hand_wrench_tuple()))`` (:func:`sgenv.control.execute`).
 
@@ -920,6 +993,11 @@ class SharedGraspSim:
         world's wrist wrench of the step (0 before the first step), and a world with
         a ``hold`` method of its own (:meth:`sgenv.mujoco_sim.MujocoWorld.hold`) runs
         the whole loop.
+
+        Parameters
+        ----------
+        readings : list, optional
+            If given, the wrist reading each step's ``law`` got is appended to it.
 
         Raises
         ------
@@ -936,13 +1014,20 @@ class SharedGraspSim:
             or self._noisy
         ):
             step, wrench = self.step, self.hand_wrench_tuple
-            for _ in range(steps):
-                step(law(wrench()))
+            if readings is None:
+                for _ in range(steps):
+                    step(law(wrench()))
+            else:
+                for _ in range(steps):
+                    readings.append(w := wrench())
+                    step(law(w))
             return
         n = self._steps
         # the reading of this step (hand_wrench_tuple's): cached, 0 before the first step
         reading = self._wrench if self._wrench_step == n else (0.0, 0.0, 0.0) if not n else None
-        done, bad = world_hold(law, self._reference, self.config.time_step, steps, reading)
+        done, bad = world_hold(
+            law, self._reference, self.config.time_step, steps, reading, readings
+        )
         self._steps = n + done
         self._wrench_step = -1  # the next reading is the world's of the step
         if bad is not None:
@@ -979,7 +1064,7 @@ class SharedGraspSim:
                 b = self._bias
                 f = (f[0] + b[0], f[1] + b[1], f[2] + b[2])
             if self._noisy:
-                n = self._rng.normal(0.0, 1.0, 3) * self._noise
+                n = self._generator().normal(0.0, 1.0, 3) * self._noise
                 f = (f[0] + float(n[0]), f[1] + float(n[1]), f[2] + float(n[2]))
             self._wrench = f
         return self._wrench
@@ -995,7 +1080,7 @@ class SharedGraspSim:
         hx, hy, ha, hvx, hvy, hw, ox, oy, oa, ovx, ovy, ow = self._world.joint_states()
         hq, hdq = np.array([hx, hy, ha]), np.array([hvx, hvy, hw])
         oq, odq = np.array([ox, oy, oa]), np.array([ovx, ovy, ow])
-        wrench = self.hand_wrench()
+        wrench = np.array(self.hand_wrench_tuple())  # = hand_wrench()
         c_h, s_h = math.cos(ha), math.sin(ha)
         hand_twist = np.array([c_h * hvx + s_h * hvy, -s_h * hvx + c_h * hvy, hw])
         # object point at H's origin, in H axes
@@ -1005,13 +1090,13 @@ class SharedGraspSim:
         # the contacts of the moment from the exact geometry (sgenv.geometry, MEASURE_GAP):
         # every point of the engine goes to the nearest of them on its body pair
         named = self._contact_model.detect((ox, oy, oa), (hx, hy, ha), MEASURE_GAP)
-        predicted = [c.position for c in named]  # (x, y) floats
         n_c = len(named)
-        # every point of a table slab or the hand goes to the nearest contact of the moment
-        candidates_of: dict[int, list[int]] = {k: [] for k in range(len(self._surfaces))}
-        candidates_of[HAND] = []
+        # every point of a table slab or the hand goes to the nearest contact of the moment:
+        # per body, (index, predicted x, predicted y) of its contacts
+        candidates_of: dict[int, list[tuple[int, float, float]]] = {k: [] for k in self._bodies}
         for i, c in enumerate(named):
-            candidates_of[HAND if c.group == "hand" else c.surface].append(i)
+            qx, qy = c.position
+            candidates_of[HAND if c.group == "hand" else c.surface].append((i, qx, qy))
         # accumulate the engine's points per contact (plain floats: this loop is hot)
         force = [0.0] * n_c
         tan_x, tan_y = [0.0] * n_c, [0.0] * n_c  # friction force on the object, W
@@ -1033,9 +1118,8 @@ class SharedGraspSim:
             if depth > max_pen:
                 max_pen = depth
             best, best_d = -1, radius
-            for i in candidates:
-                q = predicted[i]
-                d = hypot(px - q[0], py - q[1])
+            for i, qx, qy in candidates:
+                d = hypot(px - qx, py - qy)
                 if d <= best_d:
                     best, best_d = i, d
             if best < 0:
@@ -1056,6 +1140,7 @@ class SharedGraspSim:
             count[i] += 1
 
         moment = []
+        by_name: dict[str, dict[str, Any]] = {}  # the fields of the contacts of the moment
         for i, c in enumerate(named):
             norm = hypot(nrm_x[i], nrm_y[i])
             if count[i] and norm > 0.0:
@@ -1075,45 +1160,39 @@ class SharedGraspSim:
                 mode = "f"
             else:
                 mode = "l" if slide > 0 else "r"
-            moment.append(
-                ContactState(
-                    name=c.name,
-                    mode=mode,
-                    normal_force=force[i],
-                    tangential_force=tan_x[i] * tx + tan_y[i] * ty,
-                    sliding_speed=slide,
-                    position=np.array([cx, cy]),
-                    normal=np.array([nx, ny]),
-                    penetration=pen[i],
-                    num_points=count[i],
-                )
-            )
+            fields = {
+                "name": c.name,
+                "mode": mode,
+                "normal_force": force[i],
+                "tangential_force": tan_x[i] * tx + tan_y[i] * ty,
+                "sliding_speed": slide,
+                "position": np.array([cx, cy]),
+                "normal": np.array([nx, ny]),
+                "penetration": pen[i],
+                "num_points": count[i],
+            }
+            moment.append(_contact_state(fields))
+            by_name[c.name] = fields
         # the initial scene's contacts (fixed order and length): their features' states, or
         # separated at the feature's predicted location once it left the contact of the moment
-        by_name = {ct.name: ct for ct in moment}
-        poses: tuple[_Pose2, _Pose2] | None = None  # object's and hand's, for a separated contact
         contacts = []
-        for spec, name in zip(self._specs, self._initial_names, strict=True):
-            ct = by_name.get(name)
-            if ct is not None:
-                contacts.append(
-                    ContactState(
-                        spec.name,
-                        ct.mode,
-                        ct.normal_force,
-                        ct.tangential_force,
-                        ct.sliding_speed,
-                        ct.position,
-                        ct.normal,
-                        ct.penetration,
-                        ct.num_points,
-                    )
-                )
+        letters: list[str] = []
+        for spec, spec_name, name in self._named_specs:
+            found = by_name.get(name)
+            if found is not None:  # that contact's state under the scene's name
+                contacts.append(_contact_state({**found, "name": spec_name}))
+                letters.append(found["mode"])
                 continue
-            if poses is None:  # = _Pose2.from_array(oq), without the round trip
-                poses = (_Pose2(ox, oy, oa), _Pose2(hx, hy, ha))
-            position = poses[1 if spec.on_hand else 0].apply(spec.local)
-            normal = self._nominal_normal(spec, hq)
+            # = _Pose2(x, y, angle).apply(spec.local) of the body that carries the feature
+            # (spec.local is a float array: np.asarray(spec.local, dtype=float) is itself)
+            x, y, angle = (hx, hy, ha) if spec.on_hand else (ox, oy, oa)
+            position = rotation(angle) @ spec.local + np.array([x, y])
+            # its nominal normal: the table's, or the hand contact's turned into W
+            normal = (
+                self._surfaces[spec.surface].normal.copy()
+                if spec.pair == "table"
+                else rotation(ha) @ self._hand_normals[spec.index]
+            )
             (px, py), (nx, ny) = position.tolist(), normal.tolist()
             t_l = np.array([-ny, nx])
             # v_obj - v_other: odq[:2] + z_cross(position - oq[:2], odq[2]) minus the hand
@@ -1122,38 +1201,42 @@ class SharedGraspSim:
             if spec.pair == "hand":
                 dvx, dvy = dvx - (hvx + -hw * (py - hy)), dvy - (hvy + hw * (px - hx))
             contacts.append(
-                ContactState(
-                    name=spec.name,
-                    mode="s",
-                    normal_force=0.0,
-                    tangential_force=0.0,
-                    sliding_speed=float(np.array([dvx, dvy]) @ t_l),
-                    position=position,
-                    normal=normal,
-                    penetration=0.0,
-                    num_points=0,
+                _contact_state(
+                    {
+                        "name": spec_name,
+                        "mode": "s",
+                        "normal_force": 0.0,
+                        "tangential_force": 0.0,
+                        "sliding_speed": float(np.array([dvx, dvy]) @ t_l),
+                        "position": position,
+                        "normal": normal,
+                        "penetration": 0.0,
+                        "num_points": 0,
+                    }
                 )
             )
-        return SimState(
-            time=self.time,
-            hand_pose=hq,  # made above for this state alone (only read there): no copies
-            hand_velocity=hdq,
-            hand_twist=hand_twist,
-            hand_wrench=wrench,
-            object_pose=oq,
-            object_velocity=odq,
-            object_twist=object_twist,
-            contacts=tuple(contacts),
-            mode="".join(ct.mode for ct in contacts),
-            unmodeled_force=float(unmodeled),
-            max_penetration=float(max_pen),
-            named_contacts=tuple(moment),
+            letters.append("s")
+        state = _NEW(SimState)  # = SimState(**fields), as _contact_state makes one
+        _SETATTR(
+            state,
+            "__dict__",
+            {
+                "time": self._steps * self.config.time_step,  # = self.time
+                "hand_pose": hq,  # made above for this state alone (only read there): no copies
+                "hand_velocity": hdq,
+                "hand_twist": hand_twist,
+                "hand_wrench": wrench,
+                "object_pose": oq,
+                "object_velocity": odq,
+                "object_twist": object_twist,
+                "contacts": tuple(contacts),
+                "mode": "".join(letters),
+                "unmodeled_force": float(unmodeled),
+                "max_penetration": float(max_pen),
+                "named_contacts": tuple(moment),
+            },
         )
-
-    def _nominal_normal(self, spec: _ContactSpec, hand_q: np.ndarray) -> np.ndarray:
-        if spec.pair == "table":
-            return self._surfaces[spec.surface].normal.copy()
-        return rotation(hand_q[2]) @ self.scene.hand_normals[spec.index]
+        return state
 
 
 @dataclass(frozen=True)
@@ -1163,10 +1246,6 @@ class _Pose2:
     x: float
     y: float
     angle: float
-
-    @classmethod
-    def from_array(cls, a: np.ndarray) -> _Pose2:
-        return cls(float(a[0]), float(a[1]), float(a[2]))
 
     def apply(self, p: np.ndarray) -> np.ndarray:
         return rotation(self.angle) @ np.asarray(p, dtype=float) + np.array([self.x, self.y])

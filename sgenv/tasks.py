@@ -119,6 +119,7 @@ Adding a row template: add an optional field to :class:`RowDoc`, a builder
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from collections.abc import Callable, Mapping
@@ -602,12 +603,17 @@ class EndCondition:
         ``start`` and ``now`` are ``(object_pose, hand_pose)``, each (x, y, angle) in W.
         """
         if self.kind == "displacement":
-            assert self.direction is not None
-            return float(
-                (np.asarray(now[0][:2]) - np.asarray(start[0][:2])) @ np.asarray(self.direction)
-            )
+            return float((np.asarray(now[0][:2]) - np.asarray(start[0][:2])) @ self._direction)
         i = 0 if self.kind == "object_angle" else 1
         return float(now[i][2] - start[i][2]) * math.copysign(1.0, self.target)
+
+    @functools.cached_property
+    def _direction(self) -> np.ndarray:
+        """``np.asarray(direction)``, made once (read every control period)."""
+        assert self.direction is not None
+        direction = np.asarray(self.direction)
+        direction.flags.writeable = False
+        return direction
 
     def describe(self) -> str:
         """E.g. ``"object angle 0.3 rad"``."""
@@ -1196,6 +1202,32 @@ class TaskStatus:
     stage_done: bool  # this period completed that stage
 
 
+def _running(progress: float, reward: float, stage: int) -> TaskStatus:
+    """``TaskStatus(progress, reward, False, False, False, "", stage, False)`` (a period
+    in a running stage, every period but the last of a stage), made as ``copy.copy``
+    makes one: its ``__dict__`` at once, without the frozen dataclass's per-field
+    ``object.__setattr__`` (the same instance; tests/test_period_fast_paths.py)."""
+    status = _NEW(TaskStatus)
+    _SETATTR(
+        status,
+        "__dict__",
+        {
+            "progress": progress,
+            "reward": reward,
+            "success": False,
+            "dropped": False,
+            "truncated": False,
+            "reason": "",
+            "stage": stage,
+            "stage_done": False,
+        },
+    )
+    return status
+
+
+_NEW, _SETATTR = object.__new__, object.__setattr__
+
+
 @dataclass
 class StageStats:
     """What happened in one stage (mutable while the episode runs)."""
@@ -1382,7 +1414,7 @@ class TaskRun:
                 f"time limit {budget:g} s: {prefix}progress {progress:.4g} of {until.amount:g}",
                 truncated=True,
             )
-        return TaskStatus(progress, reward, False, False, False, "", index, False)
+        return _running(progress, reward, index)
 
     def _criteria(self, now: tuple[np.ndarray, np.ndarray], held: bool) -> str:
         """Why the task's success criteria fail at the end ('' when they hold)."""

@@ -415,11 +415,14 @@ def _trajectory(
     explicit = 0  # periods that ended with explicit sliding friction (MuJoCo)
     for command in commands(sim.characteristic_length):
         for _ in range(periods):
+            readings: list = []  # the reading each step's law got
             if fast:
-                sim.hold(ctl.law(command), 20)
+                sim.hold(ctl.law(command), 20, readings)
             else:
                 for _ in range(20):
-                    sim.step(ctl.update(command, sim.hand_wrench_tuple()))
+                    readings.append(w := sim.hand_wrench_tuple())
+                    sim.step(ctl.update(command, w))
+            assert len(readings) == 20
             state = sim.state()
             explicit += bool(getattr(sim.world, "_explicit", None))
             out.append(
@@ -431,6 +434,7 @@ def _trajectory(
                     sim.hand_reference.tolist(),
                     sim.time,
                     ctl.filtered_wrench.tolist(),
+                    readings,
                 )
             )
     sim.close()

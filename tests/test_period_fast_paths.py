@@ -1,0 +1,278 @@
+"""The per-control-period fast paths of sgenv (issue 12): the same values as the plain forms.
+
+Each fast path is checked against an oracle that does not use it: the dataclass
+constructors for the objects made by their ``__dict__``, numpy's ``R @ R.T`` for the
+plain-float orthonormality test, a freshly built simulator or environment for what a
+reset reuses from the previous one, numpy's own generator for the lazily made noise
+generator, and the documented mode-string order for the detection's ordering.
+Values are compared bit for bit (floats by ``float.hex``, arrays by dtype, shape and bytes).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pickle
+
+import gymnasium
+import numpy as np
+import pytest
+from gymnasium.utils import seeding
+
+from planner_service.core.hfvc import Hfvc
+from planner_service.core.scene import load_scene
+from sgenv import env as env_module
+from sgenv import geometry, sim, tasks
+from sgenv.env import MODE_CODES, SharedGraspEnv, parse_action
+from sgenv.geometry import ContactModel, NamedContact
+from sgenv.sim import ContactState, SharedGraspSim, SimConfig, SimState
+from sgenv.tasks import TaskStatus
+
+L = 0.15  # m, the bundled scenes' characteristic length
+ENGINES = ("pybullet", "mujoco")
+
+
+def _bits(x):
+    """A canonical form that two values share only if they are the same to the bit."""
+    if isinstance(x, bool) or x is None or isinstance(x, str):
+        return (type(x).__name__, x)
+    if isinstance(x, (float, np.floating)):
+        return (type(x).__name__, float(x).hex())
+    if isinstance(x, (int, np.integer)):
+        return (type(x).__name__, int(x))
+    if isinstance(x, np.ndarray):
+        return ("ndarray", str(x.dtype), x.shape, x.tobytes())
+    if isinstance(x, dict):
+        return ("dict", tuple((k, _bits(v)) for k, v in x.items()))
+    if isinstance(x, (list, tuple)):
+        return (type(x).__name__, tuple(_bits(v) for v in x))
+    if dataclasses.is_dataclass(x):
+        fields = dataclasses.fields(x)
+        return (type(x).__name__, tuple((f.name, _bits(getattr(x, f.name))) for f in fields))
+    raise TypeError(type(x))
+
+
+def _rebuilt(obj):
+    """The same dataclass instance made by its constructor (the oracle of a fast path)."""
+    return type(obj)(**{f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)})
+
+
+def _same_instance(fast, oracle) -> None:
+    assert type(fast) is type(oracle)
+    assert _bits(fast) == _bits(oracle)
+    assert list(vars(fast)) == list(vars(oracle))  # the same attributes, in field order
+    assert repr(fast) == repr(oracle)
+    assert _bits(pickle.loads(pickle.dumps(fast))) == _bits(oracle)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fast.name = "changed"
+
+
+# --------------------------------------------------- objects made by their __dict__
+
+
+def test_contact_and_state_objects_are_the_constructors_instances():
+    for cls in (ContactState, NamedContact, TaskStatus, SimState):
+        assert not hasattr(cls, "__post_init__")  # a constructor would run it
+    fields = {
+        "name": "hand[0]",
+        "mode": "l",
+        "normal_force": 3.5,
+        "tangential_force": -0.0,
+        "sliding_speed": 0.01,
+        "position": np.array([0.1, 0.2]),
+        "normal": np.array([0.0, -1.0]),
+        "penetration": 1e-4,
+        "num_points": 2,
+    }
+    _same_instance(sim._contact_state(dict(fields)), ContactState(**fields))
+    args = ("table:box.c0", "environment", "table", (0.0, 0.0), (0.0, 1.0), 0.5, -1e-5, 0)
+    _same_instance(geometry._named_contact(*args), NamedContact(*args))
+    palm = geometry._named_contact("palm:box.c2", "hand", "palm", (0.1, 0.2), (0.0, -1.0), 0.8, 0.0)
+    assert palm.surface == -1 == NamedContact("a", "hand", "palm", (0, 0), (0, 1), 1, 0).surface
+    status = tasks._running(0.125, -0.25, 1)
+    assert _bits(status) == _bits(TaskStatus(0.125, -0.25, False, False, False, "", 1, False))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        status.reward = 1.0
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_measured_states_are_the_constructors_instances(engine):
+    s = SharedGraspSim(load_scene("cube-palm"), SimConfig(engine=engine))
+    s.reset(seed=0)
+    for _ in range(30):  # pivot: the bottom-right corner lifts (a separated scene contact)
+        s.step((-0.05, 0.0, 0.5))
+    st = s.state()
+    assert "s" in st.mode and st.named_contacts
+    assert _bits(st) == _bits(_rebuilt(st)) and list(vars(st)) == list(vars(_rebuilt(st)))
+    for c in st.contacts + st.named_contacts:
+        _same_instance(c, _rebuilt(c))
+    s.close()
+
+
+# ------------------------------------------------------------ parsing actions
+
+
+def _near_orthonormal(rng: np.random.Generator, err: float) -> np.ndarray:
+    """A rotation whose R R^T - I has largest entry about ``err`` (a scaled first row)."""
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    q[0] *= np.sqrt(1.0 + err)  # (R R^T)[0, 0] = 1 + err
+    return q
+
+
+def test_orthonormality_test_decides_as_numpy_does():
+    rng = np.random.default_rng(5)
+    bound = env_module._ORTHONORMAL_AS_IS
+    decided = set()
+    for k in range(3000):
+        # errors spread over [0, 3 bound], many within round-off of the bound
+        err = bound * (rng.uniform(0.0, 3.0) if k % 2 else 1.0 + rng.uniform(-1e-3, 1e-3))
+        R = _near_orthonormal(rng, err)
+        numpy_says = float(np.abs(R @ R.T - np.eye(3)).max()) <= bound
+        rows = tuple(R.tolist())
+        assert env_module._orthonormal_as_is(R, rows) is numpy_says
+        assert env_module._orthonormal_as_is(R) is numpy_says
+        decided.add(numpy_says)
+    assert decided == {True, False}
+
+
+def test_repeated_action_reuses_the_parsed_command_only_for_the_same_bits():
+    env = SharedGraspEnv("cube-palm", "pivot-slide")
+    env.reset(seed=0)
+    action = Hfvc.from_scaled(np.eye(3), 1, np.array([0.05, 0.0]), np.array([15.0]), L).to_action()
+    first = env._command(action)
+    assert _bits(dataclasses.asdict(first)) == _bits(dataclasses.asdict(parse_action(action, L)))
+    assert env._command(action) is first  # a held plan: the same dict again
+    copied = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in action.items()}
+    assert env._command(copied) is first  # the same bits
+    action["omega_av"][1] = -0.0  # equal as floats, other bits: parsed again
+    second = env._command(action)
+    assert second is not first and np.signbit(second.omega_av[1])
+    action["omega_av"][0] = 0.06
+    assert env._command(action).omega_av[0] == 0.06
+    shrunk = dict(action, R_a=np.eye(3) * 0.999)  # not orthonormal: its polar factor, I
+    assert np.allclose(env._command(shrunk).R_a, np.eye(3), rtol=0.0, atol=1e-15)
+    with pytest.raises(ValueError, match=r"action\.eta_af"):
+        env._command(dict(action, eta_af=np.array([500.0, 0.0, 0.0])))
+    with pytest.raises(ValueError, match=r"action\.omega_av"):
+        env._command(dict(action, omega_av=np.array([np.nan, 0.0, 0.0])))
+    env.close()
+
+
+# ------------------------------------------------------------ resets and measurement
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_a_reused_simulator_resets_as_a_new_one(engine):
+    cfg = SimConfig(engine=engine, object_pose_noise=(0.001, 0.0, 0.01))
+    reused = SharedGraspSim(load_scene("cube-palm"), cfg)
+    for seed in (1, 2, 1):
+        fresh = SharedGraspSim(load_scene("cube-palm"), cfg, seed=seed)
+        expected = fresh.reset(seed=seed)
+        reused.restart(seed=seed)
+        assert _bits(reused.state()) == _bits(expected)
+        for s in (fresh, reused):
+            for _ in range(5):
+                s.step((0.0, -0.01, 0.0))
+        assert _bits(reused.state()) == _bits(fresh.state())
+        fresh.close()
+    reused.close()
+
+
+def test_sensor_noise_is_numpys_stream_of_the_seed():
+    noise = (0.5, 0.25, 0.01)
+    noisy = SharedGraspSim(load_scene("cube-palm"), SimConfig(sensor_noise=noise), seed=3)
+    exact = SharedGraspSim(load_scene("cube-palm"))
+    rng = np.random.default_rng(3)  # the oracle: the seed's generator, one draw per step
+    for k in range(8):
+        if k == 4:  # a reset without a seed continues the stream
+            noisy.reset()
+            exact.reset()
+        for s in (noisy, exact):
+            s.step((0.0, -0.02, 0.0))
+        f, n = exact.hand_wrench_tuple(), rng.normal(0.0, 1.0, 3) * np.asarray(noise)
+        expected = tuple(f[i] + float(n[i]) for i in range(3))
+        assert [v.hex() for v in noisy.hand_wrench_tuple()] == [v.hex() for v in expected]
+    noisy.close()
+    exact.close()
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("preload", [True, False])
+def test_a_reused_env_resets_as_a_new_one(engine, preload):
+    def make():
+        cfg = SimConfig(engine=engine)
+        return SharedGraspEnv("cube-palm", "pivot-slide", sim_config=cfg, preload=preload)
+
+    reused = make()
+    press = Hfvc.force(np.array([0.0, -15.0, 0.0]), L).to_action()
+    for seed in (0, 7):
+        fresh = make()
+        expected = fresh.reset(seed=seed)
+        assert _bits(reused.reset(seed=seed)) == _bits(expected)
+        for _ in range(3):
+            assert _bits(reused.step(press)) == _bits(fresh.step(press))
+        fresh.close()
+    reused.close()
+
+
+def test_mode_codes_of_the_observation():
+    env = SharedGraspEnv("cube-palm", "pivot-slide")
+    obs, info = env.reset(seed=0)
+    seen = set()
+    action = Hfvc.from_scaled(np.eye(3), 1, np.array([-0.05, 0.5]), np.array([15.0]), L).to_action()
+    for _ in range(12):
+        codes = obs["contact_mode"]
+        assert codes.dtype == np.int64
+        assert codes.tolist() == [MODE_CODES[c] for c in info["realized_mode"]]
+        seen.add(info["realized_mode"])
+        codes[:] = 3  # the caller's copy: the next observation of that mode is unchanged
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            break
+    assert len(seen) >= 2
+    env.close()
+
+
+def _documented_order(model: ContactModel, contacts) -> list[str]:
+    """Mode-string order (sgenv.geometry): initial contacts in scene order, then the rest by name."""
+    initial = [n for n in model.initial_names if n in {c.name for c in contacts}]
+    return initial + sorted(c.name for c in contacts if c.name not in model.initial_names)
+
+
+@pytest.mark.parametrize(
+    "scene, palm_width", [("cube-palm", None), ("cube-palm", 0.2), ("finger-pivot", None)]
+)
+def test_detection_order_is_the_documented_one(scene, palm_width):
+    sc = load_scene(scene)
+    model = ContactModel.of(sc, 0.005, palm_width)
+    rng = np.random.default_rng(11)
+    obj = np.array([*sc.object.pose.position, sc.object.pose.angle])
+    hand = np.array([*sc.hand.position, sc.hand.angle])
+    extra = 0
+    for _ in range(300):  # poses about the scene's: turned, lifted and shifted
+        o = obj + rng.normal(0.0, [0.005, 0.002, 1.0])
+        h = hand + rng.normal(0.0, [0.005, 0.002, 0.3])
+        found = model.detect(o, h, 4 * geometry.DEFAULT_CONTACT_GAP)
+        env = [c for c in found if c.group == "environment"]
+        hands = [c for c in found if c.group == "hand"]
+        assert found == tuple(env + hands)
+        assert [c.name for c in env] == _documented_order(model, env)
+        assert [c.name for c in hands] == _documented_order(model, hands)
+        extra += sum(c.name not in model.initial_names for c in found)
+    assert extra > 0  # the rule's second half was exercised
+
+
+def test_np_random_is_gymnasiums_generator_of_the_reset_seed():
+    env = SharedGraspEnv("cube-palm", "pivot-slide")
+    env.reset(seed=5)
+    oracle, oracle_seed = seeding.np_random(5)  # what gymnasium's Env.reset(seed=5) makes
+    assert env.np_random_seed == oracle_seed == 5
+    drawn = env.np_random.integers(1 << 30, size=4)
+    assert drawn.tolist() == oracle.integers(1 << 30, size=4).tolist()
+    env.reset()  # no seed: the same generator continues
+    assert env.np_random.integers(1 << 30) == oracle.integers(1 << 30)
+    env.reset(seed=5)  # a seed again: a new generator of that seed
+    assert env.np_random.bit_generator.state == seeding.np_random(5)[0].bit_generator.state
+    for bad in (-1, 1.5):
+        with pytest.raises(gymnasium.error.Error, match="Seed must be"):
+            env.reset(seed=bad)
+    env.close()
