@@ -33,7 +33,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
 from functools import cached_property, lru_cache
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -189,8 +189,31 @@ def _sort_candidates(candidates: list[Candidate]) -> tuple[Candidate, ...]:
     return tuple(sorted(candidates, key=lambda c: (c.status != Status.SOLUTION, -c.psi, -c.phi_g)))
 
 
+class LazyCandidates:
+    """Mixin of a result whose ``candidates`` may be built on first read.
+
+    A result made with a ``_build_candidates`` callable in its ``__dict__`` (and no
+    ``candidates`` yet) calls it once, on the first read of ``candidates``, and keeps
+    the value: most callers only want ``best``. (Hidden from type checkers, which would
+    otherwise accept any attribute.)
+    """
+
+    __slots__ = ()
+
+    if not TYPE_CHECKING:
+
+        def __getattr__(self, name: str) -> Any:
+            if name == "candidates":
+                build = self.__dict__.pop("_build_candidates", None)
+                if build is not None:
+                    value = build()
+                    object.__setattr__(self, "candidates", value)
+                    return value
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+
 @dataclass(frozen=True, eq=False)
-class Selection:
+class Selection(LazyCandidates):
     """Result of Algorithm 1 (or of WrenchStamping for one mode).
 
     Attributes
@@ -208,15 +231,7 @@ class Selection:
     candidates: tuple[Candidate, ...]
 
     # A batched result (:func:`shared_grasping_control`) builds ``candidates`` on first
-    # access: most callers only want ``best``.
-    def __getattr__(self, name: str) -> Any:
-        if name == "candidates":
-            build = self.__dict__.pop("_build_candidates", None)
-            if build is not None:
-                value = build()
-                object.__setattr__(self, "candidates", value)
-                return value
-        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+    # access (LazyCandidates).
 
     def __getstate__(self) -> dict[str, Any]:
         return {"scene": self.scene, "best": self.best, "candidates": self.candidates}

@@ -63,7 +63,7 @@ from planner_service.core.scene import (
     NonNegative,
     SceneDoc,
 )
-from planner_service.core.wrench_stamping import STATUSES
+from planner_service.core.wrench_stamping import STATUSES, LazyCandidates
 
 SCHEMA_PREFIX = "sharedgrasp"
 SCHEMA_KEY = "schema"
@@ -361,7 +361,7 @@ class PlanRequest(Message):
 
 
 @message("plan_reply")
-class PlanReply(Message):
+class PlanReply(LazyCandidates, Message):
     """Answer to a :class:`PlanRequest`: ``scene``/``best``/``candidates`` are ``select --json``."""
 
     request_id: RequestId
@@ -385,19 +385,9 @@ class PlanReply(Message):
         """The document ``planner-service select --json`` prints for this result."""
         return {"scene": self.scene, "best": self.best, "candidates": self.candidates}
 
-    # A reply built in process (:meth:`lazy`) makes ``candidates`` on first read: a
-    # planner in the loop reads only ``best`` unless it logs or inspects the reply.
-    # (Hidden from type checkers, which would otherwise accept any attribute.)
-    if not typing.TYPE_CHECKING:
-
-        def __getattr__(self, name: str) -> Any:
-            if name == "candidates":
-                build = self.__dict__.pop("_build_candidates", None)
-                if build is not None:
-                    value = build()
-                    object.__setattr__(self, "candidates", value)
-                    return value
-            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+    # A reply built in process (:meth:`lazy`) makes ``candidates`` on first read
+    # (LazyCandidates): a planner in the loop reads only ``best`` unless it logs or
+    # inspects the reply.
 
     def __getstate__(self) -> dict[str, Any]:
         return {name: getattr(self, name) for name, _ in self._FIELDS}
