@@ -141,6 +141,11 @@ class SimRobotServer:
     control_period : float
         Slice of a command's execution (s): a state is published, state queries are
         answered and newer commands are looked at after each; also the length of a safe stop.
+    real_time_factor : float, optional
+        Pace a command's execution like a robot: the slice that starts at simulated
+        time t into the command starts no sooner than t / factor of wall time after the
+        command began (1.0: real time), and the server waits for a newer command
+        meanwhile. None (default): as fast as the simulation runs.
     """
 
     def __init__(
@@ -156,6 +161,7 @@ class SimRobotServer:
         limits: RobotLimits | None = None,
         control_period: float = DEFAULT_CONTROL_PERIOD,
         zenoh_config_file: str | None = None,
+        real_time_factor: float | None = None,
     ) -> None:
         self.zenoh_config_file = (
             zenoh_config_file  # TLS/auth (docs/security.md); endpoints/mode win
@@ -164,6 +170,13 @@ class SimRobotServer:
             raise ValueError(
                 f"control_period: must be a positive number of seconds, got {control_period!r}"
             )
+        if real_time_factor is not None and not (
+            math.isfinite(real_time_factor) and real_time_factor > 0
+        ):
+            raise ValueError(
+                f"real_time_factor: must be a positive number or None, got {real_time_factor!r}"
+            )
+        self.real_time_factor = real_time_factor
         self.sim = sim
         self.name = name
         self.keys = robot_keys(name)
@@ -400,6 +413,7 @@ class SimRobotServer:
             self._last_command, self._last_elapsed = msg.sequence, 0.0
             self._at_rest, self._safe_stop, self._refused = False, None, None
             generation = self._generation
+        began, factor = time.monotonic(), self.real_time_factor
         while True:
             with self._lock:
                 if (
@@ -419,8 +433,11 @@ class SimRobotServer:
             if complete:
                 self._idle_since = time.monotonic()
                 return None
+            # paced (real_time_factor): wait for the slice's wall time, or a newer command
+            wait = 0.0 if factor is None else began + done * self.sim.time_step / factor
+            wait -= 0.0 if factor is None else time.monotonic()
             try:
-                newer = self._queue.get_nowait()
+                newer = self._queue.get(timeout=wait) if wait > 0 else self._queue.get_nowait()
             except queue.Empty:
                 continue
             if newer is None:  # closing: let the main loop see it

@@ -14,6 +14,7 @@ rest within one control period.
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -266,10 +267,14 @@ SPEED_AT_REST = 1e-3
 SLOW = 0.05  # m/s, a legal hand speed (a fifth of max_speed_xy)
 
 
-def _serve(limits: RobotLimits, name: str = "sim"):
+def _serve(limits: RobotLimits, name: str = "sim", real_time_factor: float | None = None):
     endpoint = free_loopback_endpoint()
     server = SimRobotServer(
-        SharedGraspSim(load_scene("finger-slide")), name, listen=(endpoint,), limits=limits
+        SharedGraspSim(load_scene("finger-slide")),
+        name,
+        listen=(endpoint,),
+        limits=limits,
+        real_time_factor=real_time_factor,
     ).start()
     client = RobotBridgeClient(name, endpoint, timeout=TIMEOUT_S)
     client.wait_for_robot()
@@ -341,8 +346,18 @@ def test_1e6_newton_and_1e6_seconds_are_refused(robot):
     assert ok.refused is None and ok.safe_stop is None and ok.time_s == pytest.approx(PERIOD)
 
 
-def test_state_queries_are_answered_while_a_long_command_runs(robot):
-    server, client = robot
+def test_state_queries_are_answered_while_a_long_command_runs():
+    # The robot paced in real time, as a real one: the command lasts 0.5 s of wall time
+    # (unpaced, the simulation ran it in ~30 ms, and on a loaded machine no query
+    # round trip fitted in it). A query must not wait for the whole command.
+    _, server, client = _serve(LOCKSTEP, "paced", real_time_factor=1.0)
+    try:
+        _long_command_with_queries(server, client)
+    finally:
+        _close(server, client)
+
+
+def _long_command_with_queries(server, client):
     duration = LOCKSTEP.max_duration_s  # the longest legal command: 25 periods
     msg = HfvcCommand.from_control(
         Hfvc.velocity([SLOW, 0.0, 0.0], L),
@@ -352,6 +367,7 @@ def test_state_queries_are_answered_while_a_long_command_runs(robot):
         duration_s=duration,
     )
     x0 = client.state().hand_pose[0]
+    t0 = time.monotonic()
     client.publish_raw(encode(msg))
     during, final = [], None
     deadline = time.monotonic() + TIMEOUT_S
@@ -363,7 +379,9 @@ def test_state_queries_are_answered_while_a_long_command_runs(robot):
             else:
                 during.append(s)
     assert final is not None
-    assert during, "no state query was answered while the command ran"
+    # paced: the last slice began no sooner than one period before the command's end
+    assert time.monotonic() - t0 >= duration - PERIOD
+    assert len(during) >= 3, "state queries were not answered while the command ran"
     # the answers in between are those of the slices: whole control periods, increasing
     elapsed = [s.command_elapsed_s for s in during]
     assert elapsed == sorted(elapsed) and all(0 < e < duration for e in elapsed)
@@ -372,6 +390,37 @@ def test_state_queries_are_answered_while_a_long_command_runs(robot):
     assert final.time_s == pytest.approx(duration)
     assert final.hand_pose[0] - x0 == pytest.approx(SLOW * duration, rel=0.02)  # 2.5 cm
     assert server.executed == 1
+
+
+def test_a_paced_command_is_preempted_by_a_newer_one_while_it_waits():
+    _, server, client = _serve(LOCKSTEP, "paced-preempt", real_time_factor=1.0)
+    try:
+        first = HfvcCommand.from_control(
+            Hfvc.velocity([SLOW, 0.0, 0.0], L),
+            sequence=1,
+            stamp_ns=0,
+            characteristic_length=L,
+            duration_s=LOCKSTEP.max_duration_s,
+        )
+        client.publish_raw(encode(first))
+        while client.state().command_sequence != 1:  # it runs (paced: 0.5 s of wall time)
+            pass
+        second = client.execute(
+            Hfvc.velocity([0.0, 0.0, 0.0], L), characteristic_length=L, duration_s=PERIOD
+        )
+        assert second.command_sequence == 2 and server.preempted == 1
+        assert second.time_s < LOCKSTEP.max_duration_s  # the first was cut short
+    finally:
+        _close(server, client)
+
+
+@pytest.mark.parametrize("factor", [0.0, -1.0, math.inf, math.nan])
+def test_a_bad_real_time_factor_is_refused(factor):
+    with (
+        SharedGraspSim(load_scene("finger-slide")) as sim,
+        pytest.raises(ValueError, match="real_time_factor: must be a positive number"),
+    ):
+        SimRobotServer(sim, "bad", real_time_factor=factor)
 
 
 def test_command_time_out_stops_the_robot():
