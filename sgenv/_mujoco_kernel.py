@@ -139,7 +139,7 @@ def hold_loop(
 ) -> int:
     """``steps`` control steps of MujocoWorld.hold; returns the steps done.
 
-    ``state`` (:data:`sgenv.mujoco_loop.STATE`) is read and updated in place;
+    ``state`` (:data:`sgenv.mujoco_loop.STATE_SIZE`) is read and updated in place;
     ``bad`` gets (1, vx, vy, w) of a twist that is not finite (that step not done);
     row k of ``trace``, if it has one, the wrist reading of step k.
     """

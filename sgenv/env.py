@@ -85,7 +85,6 @@ import gymnasium as gym
 import msgspec
 import numpy as np
 from gymnasium import spaces
-from gymnasium.utils import seeding
 
 from planner_service.core.errors import SettingsError, check_dataclass
 from planner_service.core.hfvc import ACTION_KEYS, Hfvc
@@ -512,30 +511,9 @@ class SharedGraspEnv(gym.Env):
         self._mode_codes: dict[str, np.ndarray] = {}  # observation codes of mode strings
 
     # ------------------------------------------------------------------ gym API
-    # gymnasium's Env.reset(seed=...) makes np_random at once (seeding.np_random: a
-    # SeedSequence and a PCG64, tens of us per reset); this env draws nothing from it,
-    # so the generator of a reset's seed is made when first read. gymnasium reads and
-    # writes it as ``_np_random`` (np_random, its env checker).
-    _pending_seed: int | None = None
-    _generator: np.random.Generator | None = None
-
-    @property
-    def _np_random(self) -> np.random.Generator | None:
-        if self._pending_seed is not None:  # = Env.reset(seed=...)'s
-            self._generator, self._np_random_seed = seeding.np_random(self._pending_seed)
-            self._pending_seed = None
-        return self._generator
-
-    @_np_random.setter
-    def _np_random(self, value: np.random.Generator | None) -> None:
-        self._generator, self._pending_seed = value, None
-
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Rebuild the scene's initial state (deterministic for a seed)."""
-        if seed is not None:  # Env.reset(seed=seed), the generator made when first read
-            if not (isinstance(seed, int) and seed >= 0):
-                seeding.np_random(seed)  # raises gymnasium's error for this seed
-            self._pending_seed = self._np_random_seed = seed  # SeedSequence(seed).entropy
+        super().reset(seed=seed)
         # the disturbance clock starts after the preload; _press measures the state
         self.sim.restart(seed=seed, disturbance_clock=False)
         self.controller.reset()

@@ -38,8 +38,7 @@ from planner_service.core import _jit
 
 __all__ = [
     "LAW",
-    "MOTION",
-    "STATE",
+    "STATE_SIZE",
     "compile_hold",
     "compiled_hold",
     "interpreted",
@@ -48,29 +47,19 @@ __all__ = [
 ]
 
 # Layout of the float arrays the loop reads and updates (MujocoWorld keeps one of each).
-#: ``state``: the hand reference (x, y, angle); the last two hand rates (the current,
-#: then the one before: the wrist sensor's acceleration); the wrench applied at the
-#: object's centre (fx, fz, ty: MuJoCo's axes); the push of the next step (scene
-#: fx, fy, tau); the first step's wrist reading (flag, fx, fy, tau); the law's low-pass
-#: state (flag, fx, fy, tau); the last step's hand target (flag, x, y, a, vx, vy, w).
-STATE = {
-    "reference": 0,
-    "rate": 3,
-    "last": 6,
-    "applied": 9,
-    "push": 12,
-    "reading": 15,
-    "filtered": 19,
-    "target": 23,
-    "size": 30,
-}
-#: ``motion``: the constants of a step -- the servo's gain per second, the hand's mass
-#: and inertia, the time step, the integration's series bound, the object's reach and
-#: the explicit friction's speed (:data:`sgenv.mujoco_sim.EXPLICIT_SLIDING_SPEED`), and
-#: the reference's integration step (the simulator's time step, as ``dt`` of ``hold``).
-MOTION = ("kp_rate", "mass", "inertia", "wrist_dt", "series", "reach", "speed", "dt")
-#: ``law``: R_a's rows (9), the targets [eta_af; omega_av] (3), n_af, L, the low-pass
-#: blend, the force gain and the largest force-loop speed.
+#: Length of ``state``: at 0 the hand reference (x, y, angle); at 3 and 6 the last two
+#: hand rates (the current, then the one before: the wrist sensor's acceleration); at 9
+#: the wrench applied at the object's centre (fx, fz, ty: MuJoCo's axes); at 12 the
+#: push of the next step (scene fx, fy, tau); at 15 the first step's wrist reading
+#: (flag, fx, fy, tau); at 19 the law's low-pass state (flag, fx, fy, tau); at 23 the
+#: last step's hand target (flag, x, y, a, vx, vy, w). ``motion`` (8) holds the
+#: constants of a step: the servo's gain per second, the hand's mass and inertia, the
+#: wrist sensor's time step, the integration's series bound, the object's reach, the
+#: explicit friction's speed (:data:`sgenv.mujoco_sim.EXPLICIT_SLIDING_SPEED`) and the
+#: reference's integration step (``dt`` of ``hold``).
+STATE_SIZE = 30
+#: Length of ``law``: R_a's rows (9), the targets [eta_af; omega_av] (3), n_af, L, the
+#: low-pass blend, the force gain and the largest force-loop speed.
 LAW = 17
 
 _lock = threading.Lock()

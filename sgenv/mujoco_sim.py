@@ -47,7 +47,7 @@ import mujoco
 import numpy as np
 
 from planner_service.core.planar import SERIES_ANGLE
-from sgenv.mujoco_loop import STATE, compiled_hold, pack_law
+from sgenv.mujoco_loop import STATE_SIZE, compiled_hold, pack_law
 from sgenv.physics import HAND, RawContact, WorldSpec
 
 if TYPE_CHECKING:  # sgenv.sim imports this module
@@ -383,7 +383,7 @@ class MujocoWorld:
                 self._dt,
             ]
         )
-        self._loop_state = np.zeros(STATE["size"])
+        self._loop_state = np.zeros(STATE_SIZE)
         self._loop_bad = np.zeros(4)
         self._pair_dim = model.pair_dim
         self._dims = [3] * len(self._corners)  # pair_dim of the corners, as Python ints
