@@ -4,8 +4,10 @@ Importing this module imports numba; :func:`sgenv.mujoco_loop.compiled_hold` fir
 makes MuJoCo's shared library visible to numba's linker, which resolves ``mj_step``
 by name. Every line mirrors one of :meth:`sgenv.mujoco_sim.MujocoWorld.hold`,
 :meth:`~sgenv.mujoco_sim.MujocoWorld._sliding_friction` and the law of
-:meth:`sgenv.control.HybridForceVelocityController.law`, in the same order and with
-the same operations (``0.0 + x`` included), so both give the same bits.
+:meth:`sgenv.control.HybridForceVelocityController.law` (or, in :func:`contact_sums`,
+of :meth:`~sgenv.mujoco_sim.MujocoWorld.contact_points` and
+:meth:`sgenv.sim.SharedGraspSim._assign`), in the same order and with the same
+operations (``0.0 + x`` included), so both give the same bits.
 """
 
 from __future__ import annotations
@@ -261,3 +263,96 @@ def hold_loop(
         state[24], state[25], state[26] = tx, ty, ta
         state[27], state[28], state[29] = tvx, tvy, tw
     return done
+
+
+@njit(cache=True)
+def contact_sums(
+    geom: np.ndarray,
+    pos: np.ndarray,
+    frame: np.ndarray,
+    dist: np.ndarray,
+    efc_address: np.ndarray,
+    dim: np.ndarray,
+    efc_force: np.ndarray,
+    object_geom: np.ndarray,
+    body_of: np.ndarray,
+    corner_of: np.ndarray,
+    explicit: np.ndarray,
+    near: np.ndarray,
+    radius: float,
+    tiny: float,
+    margin: float,
+    sums: np.ndarray,
+    counts: np.ndarray,
+) -> tuple[float, float, bool]:
+    """MujocoWorld.contact_points and the loop of SharedGraspSim.state that gives each
+    point to the nearest contact of the moment, in one pass over ``d.contact``.
+
+    ``object_geom`` flags the object's geoms, ``body_of`` is the body a geom touches
+    the object with (a table slab, HAND -1, or -2: none), ``corner_of[g1, g2]`` the
+    table corner of a pair (-1: none), ``explicit`` the corners' explicit friction
+    (flag, fx, fy) and ``near`` (body, x, y) of each contact of the moment. Row i of
+    ``sums`` gets contact i's (force, tangential x, y, weighted x, y, weighted normal x,
+    y, weight, penetration) and ``counts[i]`` its points. Returns the unmodeled force,
+    the deepest penetration and whether a point was within ``margin`` of a tie (two
+    contacts, or a contact and ``radius``): this ``math.hypot`` is the C library's,
+    whose last bit may differ from CPython's, so there the caller decides in Python.
+    """
+    unmodeled = 0.0
+    max_pen = 0.0
+    for k in range(geom.shape[0]):
+        a = efc_address[k]
+        if a < 0:  # not a constraint of this step
+            continue
+        g1, g2 = geom[k, 0], geom[k, 1]
+        if object_geom[g2]:
+            other, sign = g1, 1.0
+        elif object_geom[g1]:
+            other, sign = g2, -1.0
+        else:
+            continue
+        body = body_of[other]
+        if body == -2:
+            continue
+        fn = efc_force[a]
+        fx = fy = 0.0
+        if dim[k] >= 3:
+            f1, f2 = efc_force[a + 1], efc_force[a + 2]
+            fx = f1 * frame[k, 3] + f2 * frame[k, 6]
+            fy = f1 * frame[k, 5] + f2 * frame[k, 8]
+        else:  # a sliding table corner (geom2, sign 1): its explicit friction
+            j = corner_of[g1, g2]
+            if j >= 0 and explicit[j, 0] != 0.0:
+                fx, fy = explicit[j, 1], explicit[j, 2]
+        px, py = pos[k, 0], pos[k, 2]
+        pnx, pny = sign * frame[k, 0], sign * frame[k, 2]
+        ffx, ffy = sign * fx, sign * fy
+        depth = -dist[k] if dist[k] < 0.0 else 0.0
+        if depth > max_pen:
+            max_pen = depth
+        best, best_d = -1, radius
+        for i in range(near.shape[0]):
+            if near[i, 0] != body:
+                continue
+            d = math.hypot(px - near[i, 1], py - near[i, 2])
+            if abs(d - best_d) <= margin:
+                return 0.0, 0.0, True
+            if d <= best_d:
+                best, best_d = i, d
+        if best < 0:
+            unmodeled += fn
+            continue
+        i = best
+        sums[i, 0] += fn
+        sums[i, 1] += ffx
+        sums[i, 2] += ffy
+        weight = fn + tiny
+        sums[i, 3] += weight * px
+        sums[i, 4] += weight * py
+        sums[i, 5] += weight * pnx
+        sums[i, 6] += weight * pny
+        sums[i, 7] += weight
+        if depth > sums[i, 8]:
+            sums[i, 8] = depth
+        counts[i] += 1
+    return unmodeled, max_pen, False

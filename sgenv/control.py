@@ -188,17 +188,38 @@ class HybridForceVelocityController:
         The command's rows, targets and the gains are read once (plain floats); the
         returned function updates this controller's low-pass state like :meth:`update`.
         """
-        gains = self.gains
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = (
-            tuple(float(v) for v in row) for row in command.R_a
+        return self.law_of(
+            command.R_a.tolist(), command.n_af, command.omega_av.tolist(), command.eta_af.tolist()
         )
-        eta = [float(v) for v in command.eta_af]
+
+    def law_of(
+        self,
+        rows: Sequence[Sequence[float]],
+        n_af: int,
+        omega_av: Sequence[float],
+        eta_af: Sequence[float],
+    ) -> Callable[[Sequence[float]], tuple[float, float, float]]:
+        """:meth:`law` of a command given as plain floats, without an :class:`Hfvc`.
+
+        Parameters
+        ----------
+        rows : three sequences of 3 floats
+            The rows of the orthonormal scaled split ``R_a`` (force rows first).
+        n_af : int
+            0..3.
+        omega_av, eta_af : sequences of floats
+            ``3 - n_af`` velocity and ``n_af`` force targets (scaled), unpadded.
+        """
+        gains = self.gains
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = rows
         turn = gains.force_direction_error
-        if turn and len(eta) >= 2:  # ControlGains.force_direction_error
+        if turn and len(eta_af) >= 2:  # ControlGains.force_direction_error
             c, s = math.cos(turn), math.sin(turn)
+            eta = list(eta_af)
             eta[0], eta[1] = c * eta[0] - s * eta[1], s * eta[0] + c * eta[1]
-        t0, t1, t2 = (*eta, *(float(v) for v in command.omega_av))  # [eta_af; omega_av]
-        n_af, L, alpha = command.n_af, self.L, self._alpha
+            eta_af = eta
+        t0, t1, t2 = (*eta_af, *omega_av)  # [eta_af; omega_av]
+        L, alpha = self.L, self._alpha
         kf, limit = gains.force_gain, gains.max_force_speed
         sqrt = math.sqrt
 

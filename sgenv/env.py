@@ -77,7 +77,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Annotated, Any
 
@@ -94,7 +94,6 @@ from sgenv.control import (
     DEFAULT_CONTROL_PERIOD,
     ControlGains,
     HybridForceVelocityController,
-    execute,
 )
 from sgenv.geometry import DEFAULT_CONTACT_GAP, CurrentScene, current_scene, modes_agree
 from sgenv.sim import CONTACT_FORCE_TOLERANCE, SharedGraspSim, SimConfig, SimState
@@ -140,11 +139,15 @@ _ORTHONORMAL_AS_IS = 1e-12
 _ROUND_OFF_MARGIN = 1e-14
 _EYE3 = np.eye(3)
 _Rows = tuple[list[float], list[float], list[float]]  # R_a's rows as plain floats
+# a command as HybridForceVelocityController.law_of's arguments: rows, n_af, omega_av, eta_af
+_Terms = tuple[Sequence[Sequence[float]], int, list[float], list[float]]
 
 _OBS_VECTORS = ("hand_pose", "hand_twist", "hand_wrench", "object_pose", "object_twist")
-# Mode strings whose observation codes an env keeps: 4^4 = 256 covers every mode of
-# the bundled scenes' four contacts; a longer episode of more contacts computes the rest.
+# Mode strings whose observation codes the envs of a process keep (_MODE_CODES_OF, shared:
+# the codes of a string never change, and an observation gets a copy): 4^4 = 256 covers
+# every mode of the bundled scenes' four contacts; more contacts compute the rest.
 _MODE_CODE_CACHE = 256
+_MODE_CODES_OF: dict[str, np.ndarray] = {}
 
 # The preload is reached when the wrist force along the grasp normal, averaged over one
 # control period, is within this fraction of K_F: 3 % = 0.45 N at the bundled 15 N,
@@ -504,11 +507,14 @@ class SharedGraspEnv(gym.Env):
         self.run: _tasks.TaskRun | None = None
         self._task_start = 0.0  # sim time at the end of the preload (s)
         self._steps = 0
-        self._preload_command: Hfvc | None = None  # made at the first reset
-        # the last plain action's bits (R_a, omega_av, eta_af, n_af) and its Hfvc (_command)
+        # physics steps of a control period (sgenv.control.execute's)
+        self._period_steps = max(1, int(round(self.control_period / self.sim.time_step)))
+        # the preload's command as HybridForceVelocityController.law_of's terms (_press)
+        self._preload_terms: _Terms | None = None
+        # the last plain action's bits (R_a, omega_av, eta_af, n_af) and its command: the
+        # law_of terms of its plain floats, or the Hfvc of parse_action (_law)
         self._last_key: bytes | None = None
-        self._last_command: Hfvc | None = None
-        self._mode_codes: dict[str, np.ndarray] = {}  # observation codes of mode strings
+        self._last_command: _Terms | Hfvc | None = None
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -534,10 +540,12 @@ class SharedGraspEnv(gym.Env):
         """Hold the action's HFVC for one control period."""
         if self.state is None:
             raise RuntimeError("call reset() before step()")
-        command = self._command(action)
+        law = self._law(action)
         plan, self._plan = self._plan, None
         self._shown_plan = plan
-        state = execute(self.sim, self.controller, command, self.control_period)
+        # sgenv.control.execute's calls, of the law (no Hfvc is needed for one)
+        self.sim.hold(law, self._period_steps)
+        state = self.sim.state()
         self.state = state
         self._steps += 1
         assert self.run is not None
@@ -664,23 +672,37 @@ class SharedGraspEnv(gym.Env):
         )
 
     # ------------------------------------------------------------------ preload
-    def _command(self, action: Any) -> Hfvc:
-        """:func:`parse_action` of a step's action; a plain action (:func:`_plain_fields`)
-        of the same bits as the last one (a held plan) gives the last one's Hfvc."""
+    def _law(self, action: Any) -> Callable[[Sequence[float]], tuple[float, float, float]]:
+        """The controller's law of a step's action (:meth:`HybridForceVelocityController.law`
+        of :func:`parse_action`'s Hfvc).
+
+        A plain action (:func:`_plain_fields`) within the bounds whose R_a is used as given
+        (:func:`_orthonormal_as_is`) goes to :meth:`~HybridForceVelocityController.law_of`
+        as plain floats, the numbers the Hfvc would hold, without making one; the same
+        bits as the last plain action (a held plan) give the last one's command.
+        """
+        controller = self.controller
         fields = _plain_fields(action)
         if fields is None:
-            return parse_action(action, self.sim.characteristic_length)
+            return controller.law(parse_action(action, self.sim.characteristic_length))
         R, n_af, omega, eta = fields
         key = R.tobytes() + omega.tobytes() + eta.tobytes() + bytes((n_af,))  # fixed lengths
-        if key == self._last_key:
-            assert self._last_command is not None
-            return self._last_command
-        plain = _in_bounds(R, n_af, omega, eta)
-        if plain is None:  # out of bounds: parse_action words the error
-            return parse_action(action, self.sim.characteristic_length)
-        command = _hfvc_of(R, n_af, omega, eta, self.sim.characteristic_length, plain[4])
-        self._last_key, self._last_command = key, command
-        return command
+        if key != self._last_key:
+            plain = _in_bounds(R, n_af, omega, eta)
+            if plain is None:  # out of bounds: parse_action words the error
+                return controller.law(parse_action(action, self.sim.characteristic_length))
+            rows = plain[4]
+            command: _Terms | Hfvc
+            if _orthonormal_as_is(R, rows):
+                command = (rows, n_af, omega.tolist()[: 3 - n_af], eta.tolist()[:n_af])
+            else:  # its orthonormal polar factor (_hfvc_of)
+                command = _hfvc_of(R, n_af, omega, eta, self.sim.characteristic_length, rows)
+            self._last_key, self._last_command = key, command
+        last = self._last_command
+        assert last is not None
+        if isinstance(last, Hfvc):
+            return controller.law(last)
+        return controller.law_of(*last)
 
     def _press(self) -> dict[str, Any]:
         """Press to K_F along the grasp normal (module docstring, "Preload"); the reset info
@@ -694,16 +716,15 @@ class SharedGraspEnv(gym.Env):
                 "preload_force": float(self.state.hand_wrench[:2] @ n),
                 "preload_reached": False,
             }
-        if self._preload_command is None:  # the same for every reset
-            L = self.sim.characteristic_length
-            # one force row, K_F along the normal; tangent and rotation held still (scaled rows)
-            R = np.array([[n[0], n[1], 0.0], [-n[1], n[0], 0.0], [0.0, 0.0, 1.0]])
-            self._preload_command = Hfvc.from_scaled(R, 1, np.zeros(2), np.array([target]), L)
-        command = self._preload_command
-        steps = max(1, int(round(self.control_period / self.sim.time_step)))
+        steps = self._period_steps
         nx, ny = float(n[0]), float(n[1])
+        if self._preload_terms is None:  # the same for every reset
+            # one force row, K_F along the (unit) normal; tangent and rotation held still
+            # (scaled rows, orthonormal): the Hfvc's numbers as plain floats
+            R = [[nx, ny, 0.0], [-ny, nx, 0.0], [0.0, 0.0, 1.0]]
+            self._preload_terms = (R, 1, [0.0, 0.0], [float(target)])
         start, force, reached = self.sim.time, 0.0, False
-        law = self.controller.law(command)
+        law = self.controller.law_of(*self._preload_terms)
         readings: list[tuple[float, float, float]] = []
         while self.sim.time - start < self.preload.max_duration - 1e-9:
             readings.clear()
@@ -749,11 +770,12 @@ class SharedGraspEnv(gym.Env):
         # fresh float64 copies (np.array copies), in _OBS_VECTORS order; the contact
         # forces as SimState.contact_normal_forces / contact_tangential_forces, as float64
         contacts = state.contacts
-        codes = self._mode_codes.get(state.mode)
+        codes = _MODE_CODES_OF.get(state.mode)
         if codes is None:
             codes = np.array([MODE_CODES[c] for c in state.mode], dtype=np.int64)
-            if len(self._mode_codes) < _MODE_CODE_CACHE:
-                self._mode_codes[state.mode] = codes
+            codes.flags.writeable = False  # shared: observations get copies
+            if len(_MODE_CODES_OF) < _MODE_CODE_CACHE:
+                _MODE_CODES_OF[state.mode] = codes
         return {
             "hand_pose": np.array(state.hand_pose, dtype=np.float64),
             "hand_twist": np.array(state.hand_twist, dtype=np.float64),

@@ -13,7 +13,10 @@ on disk like the planner's kernels (the bindings' ``mujoco.mj_step`` does the sa
 call, plus the GIL's release and its error interception around it).
 
 Python spends about 5 µs per step around a 4–6 µs ``mj_step`` on the bundled scenes;
-compiled, the loop's own share is a fraction of a microsecond.
+compiled, the loop's own share is a fraction of a microsecond. After a compiled
+period the measurement's contact reading is compiled too
+(:meth:`sgenv.mujoco_sim.MujocoWorld.contact_sums`: ``d.contact`` summed into the
+contacts of the moment, about 10 µs of Python less per period).
 
 When it runs: like the planner's kernels (:mod:`planner_service.core._jit`), by
 ``PLANNER_SERVICE_JIT``: ``off`` never (the Python loop), ``eager`` from the first
@@ -40,6 +43,7 @@ __all__ = [
     "LAW",
     "STATE_SIZE",
     "compile_hold",
+    "compiled_contacts",
     "compiled_hold",
     "interpreted",
     "is_compiled",
@@ -64,6 +68,7 @@ LAW = 17
 
 _lock = threading.Lock()
 _loop: Any = None  # the compiled loop, once loaded
+_contacts: Any = None  # its contact reading (_mujoco_kernel.contact_sums), loaded with it
 _spent = 0.0  # seconds the Python loop has run in this process (the lazy policy)
 _held_off = 0  # > 0 inside interpreted(): the Python loop whatever the policy
 
@@ -128,8 +133,15 @@ def interpreted() -> Iterator[None]:
             _held_off -= 1
 
 
+def compiled_contacts() -> Any:
+    """The compiled contact reading (:func:`sgenv._mujoco_kernel.contact_sums`), loaded
+    with the loop (None before): :meth:`sgenv.mujoco_sim.MujocoWorld.contact_sums`
+    uses it after a compiled loop."""
+    return _contacts
+
+
 def _load() -> Any:
-    global _loop
+    global _loop, _contacts
     with _lock:
         if _loop is None:
             import llvmlite.binding as llvm
@@ -137,6 +149,7 @@ def _load() -> Any:
             llvm.load_library_permanently(shared_library())
             from sgenv import _mujoco_kernel
 
+            _contacts = _mujoco_kernel.contact_sums
             _loop = _mujoco_kernel.hold_loop
     return _loop
 

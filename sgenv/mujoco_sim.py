@@ -41,13 +41,13 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import mujoco
 import numpy as np
 
 from planner_service.core.planar import SERIES_ANGLE
-from sgenv.mujoco_loop import STATE_SIZE, compiled_hold, pack_law
+from sgenv.mujoco_loop import STATE_SIZE, compiled_contacts, compiled_hold, pack_law
 from sgenv.physics import HAND, RawContact, WorldSpec
 
 if TYPE_CHECKING:  # sgenv.sim imports this module
@@ -151,6 +151,13 @@ HAND_INERTIA = 10.0
 _PAIR_SPIN_ROLL = "0 0 0"
 
 _ZERO = (0.0, 0.0, 0.0)
+_NO_BODY = -2  # a geom that touches the object with no body of the scene's (contact_sums)
+# m: the compiled contact reading's math.hypot is the C library's, CPython's can differ
+# from it in the last place (~1e-17 m at the scenes' 0.1 m); a point whose nearest
+# contact is within this of a tie (with another contact or the assignment radius) is
+# left to the Python loop. 1e-12 m is 1e5 such places, and a tie that close never
+# happens in practice.
+CONTACT_TIE_MARGIN = 1e-12
 _NO_TRACE = np.empty((0, 3))  # the compiled loop's readings when nobody asked for them
 
 # qpos / qvel addresses: the object's three joints first, then the hand's
@@ -384,9 +391,22 @@ class MujocoWorld:
             ]
         )
         self._loop_state = np.zeros(STATE_SIZE)
+        # the compiled contact reading's lookups (contact_sums): the object's geoms, the
+        # body each other geom touches it with (_NO_BODY: none) and the corner of a pair
+        ngeom = model.ngeom
+        self._loop_object = np.zeros(ngeom, dtype=np.bool_)
+        self._loop_object[sorted(self._object_geoms)] = True
+        self._loop_body = np.full(ngeom, _NO_BODY, dtype=np.int64)
+        for g, key in self._other_of.items():
+            self._loop_body[g] = key
+        self._loop_corner = np.full((ngeom, ngeom), -1, dtype=np.int64)
+        for (g1, g2), j in self._table_pairs.items():
+            self._loop_corner[g1, g2] = j
         self._loop_bad = np.zeros(4)
         self._pair_dim = model.pair_dim
         self._dims = [3] * len(self._corners)  # pair_dim of the corners, as Python ints
+        # whether _loop_corners hold _explicit and _dims (a compiled loop ran last)
+        self._loop_synced = False
         # the farthest point of a corner sphere from the object's centre (m)
         self._reach = math.hypot(*spec.object_size) / 2.0
         self._loop_motion[5] = self._reach
@@ -411,6 +431,7 @@ class MujocoWorld:
             self._pair_dim[pair] = 3
         self._dims = [3] * len(self._corners)
         self._explicit = {}
+        self._loop_synced = False
         self.command_hand(self.spec.hand_start, (0.0, 0.0, 0.0))
         self._rate = self._last_rate = (0.0, 0.0, 0.0)
 
@@ -489,6 +510,7 @@ class MujocoWorld:
 
     def step(self) -> None:
         """Set the hand's joint velocities from its reference, then ``SUBSTEPS`` x ``mj_step``."""
+        self._loop_synced = False  # _sliding_friction changes _explicit and _dims
         px, py, pa, vx, vy, w = self._target
         hx, hy, ha = self._hand_q.tolist()
         k = self._kp_rate
@@ -561,7 +583,12 @@ class MujocoWorld:
         reading: tuple[float, float, float] | None,
         readings: list[tuple[float, float, float]] | None = None,
     ) -> tuple[int, tuple[float, float, float] | None]:
-        """:meth:`hold` in the compiled loop: this world's state in and out of its arrays."""
+        """:meth:`hold` in the compiled loop: this world's state in and out of its arrays.
+
+        The corners' arrays keep their values between two compiled loops (the last
+        one left them as it left :attr:`_explicit` and :attr:`_dims`): they are
+        loaded from those only after Python changed them (:attr:`_loop_synced`).
+        """
         controller = law.controller  # type: ignore[attr-defined]
         flt = controller._filtered
         state, explicit, previous, dims = self._loop_state, *self._loop_corners
@@ -578,7 +605,7 @@ class MujocoWorld:
         )
         state[23] = 0.0
         n = len(self._corners)
-        if n:
+        if n and not self._loop_synced:
             explicit[:, 0] = 0.0
             for j, (fx, fy) in self._explicit.items():
                 explicit[j] = (1.0, fx, fy)
@@ -628,6 +655,7 @@ class MujocoWorld:
             e = explicit.tolist()
             self._explicit = {j: (r[1], r[2]) for j, r in enumerate(e) if r[0]}
             self._dims = dims.tolist()
+        self._loop_synced = True
         if bad[0]:
             b = bad.tolist()
             return done, (b[1], b[2], b[3])
@@ -643,6 +671,7 @@ class MujocoWorld:
         readings: list[tuple[float, float, float]] | None = None,
     ) -> tuple[int, tuple[float, float, float] | None]:
         """:meth:`hold` in Python (any ``law``)."""
+        self._loop_synced = False  # _sliding_friction changes _explicit and _dims
         x, y, a = reference
         hand_q, hand_f, hand_v = self._hand_q, self._hand_f, self._hand_v
         k, m, inertia, wdt = self._kp_rate, self._hand_mass, self._hand_inertia, self._dt
@@ -733,8 +762,9 @@ class MujocoWorld:
         objs, other_of = self._object_geoms, self._other_of
         explicit, pairs = self._explicit, self._table_pairs
         out: list[RawContact] = []
-        for i, (g1, g2) in enumerate(geoms):
-            if adr[i] < 0:  # not a constraint of this step
+        fields = zip(geoms, adr, frame, pos, dist, dim, strict=True)  # one per contact
+        for (g1, g2), a, fr, p, depth, dim_i in fields:
+            if a < 0:  # not a constraint of this step
                 continue
             # the contact frame's first axis points from geom1 to geom2 and its force
             # (normal, tangent 1, tangent 2) acts on geom2
@@ -747,11 +777,9 @@ class MujocoWorld:
             key = other_of.get(other)
             if key is None:
                 continue
-            a = adr[i]
-            fr = frame[i]
             fn = efc[a]
             fx = fy = 0.0
-            if dim[i] >= 3:
+            if dim_i >= 3:
                 f1, f2 = efc[a + 1], efc[a + 2]
                 fx = f1 * fr[3] + f2 * fr[6]
                 fy = f1 * fr[5] + f2 * fr[8]
@@ -759,7 +787,6 @@ class MujocoWorld:
                 j = pairs.get((g1, g2))
                 if j is not None and j in explicit:
                     fx, fy = explicit[j]
-            p = pos[i]
             out.append(
                 (
                     key,
@@ -770,10 +797,68 @@ class MujocoWorld:
                     fn,
                     sign * fx,
                     sign * fy,
-                    -dist[i] if dist[i] < 0.0 else 0.0,
+                    -depth if depth < 0.0 else 0.0,
                 )
             )
         return out
+
+    def contact_sums(
+        self, near: list[tuple[int, float, float]], radius: float, tiny: float
+    ) -> tuple[Any, ...] | None:
+        """:meth:`contact_points` given to the nearest contacts of the moment, compiled.
+
+        The loop of :meth:`sgenv.sim.SharedGraspSim.state` that sums each engine point
+        into the contact of the moment nearest to it, with the same arithmetic
+        (:func:`sgenv._mujoco_kernel.contact_sums`), right after a compiled
+        :meth:`hold` (whose arrays hold the explicit friction); else None, and near a
+        tie (:data:`CONTACT_TIE_MARGIN`) too: the caller's Python loop decides.
+
+        Parameters
+        ----------
+        near : list of (body, x, y)
+            Per contact of the moment the body it touches the object with (a table
+            slab's index or :data:`sgenv.physics.HAND`) and its location (W).
+        radius : float
+            m: a point farther than this from every contact of its body is unmodeled.
+        tiny : float
+            Added to each point's normal force for its weight in the location and normal.
+
+        Returns
+        -------
+        tuple or None
+            What :meth:`sgenv.sim.SharedGraspSim._assign` returns (lists of the
+            contacts' sums and point counts, the unmodeled force, the deepest
+            penetration); None as said.
+        """
+        d = self.data
+        if not self._loop_synced or d.ncon < 2:  # (0 or 1 contact: other array layouts)
+            return None
+        kernel = compiled_contacts()
+        con = d.contact
+        n = len(near)
+        sums, counts = np.zeros((n, 9)), np.zeros(n, dtype=np.int64)
+        unmodeled, max_pen, tie = kernel(
+            con.geom,
+            con.pos,
+            con.frame,
+            con.dist,
+            con.efc_address,
+            con.dim,
+            d.efc_force,
+            self._loop_object,
+            self._loop_body,
+            self._loop_corner,
+            self._loop_corners[0],
+            np.array(near, dtype=np.float64).reshape(n, 3),
+            radius,
+            tiny,
+            CONTACT_TIE_MARGIN,
+            sums,
+            counts,
+        )
+        if tie:
+            return None
+        return (*sums.T.tolist(), counts.tolist(), unmodeled, max_pen)
 
     def close(self) -> None:
         """Nothing to release (the model and data are freed with this object)."""

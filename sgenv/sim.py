@@ -717,6 +717,8 @@ class SharedGraspSim:
         self._world = _make_world(
             scene, self.config, _world_spec(scene, self.config, self._surfaces)
         )
+        # the world's compiled form of _assign, if it has one (MujocoWorld.contact_sums)
+        self._contact_sums = getattr(self._world, "contact_sums", None)
         self._seed(seed)
         self._made_for: tuple[Scene, SimConfig, SimDisturbance] | None = None
         self._build()
@@ -1073,30 +1075,22 @@ class SharedGraspSim:
         """The undisturbed wrist reading of this step (tared, in H), without noise."""
         return self._world.wrist_wrench()
 
-    def state(self) -> SimState:
-        """Measure the current state (after the last step)."""
-        # plain floats on this hot path (a state per control period); every formula
-        # is the one of its numpy form (R(a)^T v, z_cross, dot) term for term
-        hx, hy, ha, hvx, hvy, hw, ox, oy, oa, ovx, ovy, ow = self._world.joint_states()
-        hq, hdq = np.array([hx, hy, ha]), np.array([hvx, hvy, hw])
-        oq, odq = np.array([ox, oy, oa]), np.array([ovx, ovy, ow])
-        wrench = np.array(self.hand_wrench_tuple())  # = hand_wrench()
-        c_h, s_h = math.cos(ha), math.sin(ha)
-        hand_twist = np.array([c_h * hvx + s_h * hvy, -s_h * hvx + c_h * hvy, hw])
-        # object point at H's origin, in H axes
-        vhx, vhy = ovx + -ow * (hy - oy), ovy + ow * (hx - ox)
-        object_twist = np.array([c_h * vhx + s_h * vhy, -s_h * vhx + c_h * vhy, ow])
+    def _assign(self, near: list[tuple[int, float, float]], radius: float) -> tuple[Any, ...]:
+        """The world's contact points summed into the nearest contact of the moment
+        (:meth:`state`; the form of :meth:`sgenv.mujoco_sim.MujocoWorld.contact_sums`).
 
-        # the contacts of the moment from the exact geometry (sgenv.geometry, MEASURE_GAP):
-        # every point of the engine goes to the nearest of them on its body pair
-        named = self._contact_model.detect((ox, oy, oa), (hx, hy, ha), MEASURE_GAP)
-        n_c = len(named)
-        # every point of a table slab or the hand goes to the nearest contact of the moment:
+        ``near`` is (body, x, y) per contact of the moment; a point farther than
+        ``radius`` from every contact of its body is unmodeled. Returns per contact the
+        lists of the normal force, the friction force (x, y, W), the force-weighted
+        location (x, y) and normal (x, y) sums, the weights, the deepest penetration
+        and the number of points, then the unmodeled normal force and the deepest
+        penetration of all points.
+        """
+        n_c = len(near)
         # per body, (index, predicted x, predicted y) of its contacts
         candidates_of: dict[int, list[tuple[int, float, float]]] = {k: [] for k in self._bodies}
-        for i, c in enumerate(named):
-            qx, qy = c.position
-            candidates_of[HAND if c.group == "hand" else c.surface].append((i, qx, qy))
+        for i, (body, qx, qy) in enumerate(near):
+            candidates_of[body].append((i, qx, qy))
         # accumulate the engine's points per contact (plain floats: this loop is hot)
         force = [0.0] * n_c
         tan_x, tan_y = [0.0] * n_c, [0.0] * n_c  # friction force on the object, W
@@ -1107,7 +1101,6 @@ class SharedGraspSim:
         count = [0] * n_c
         unmodeled = 0.0
         max_pen = 0.0
-        radius = self._assign_radius
         hypot = math.hypot
         # RawContact: other body, location, normal into the object, normal force,
         # friction force on the object (W), penetration (sgenv.physics)
@@ -1138,7 +1131,36 @@ class SharedGraspSim:
             if depth > pen[i]:
                 pen[i] = depth
             count[i] += 1
+        return force, tan_x, tan_y, pos_x, pos_y, nrm_x, nrm_y, wsum, pen, count, unmodeled, max_pen
 
+    def state(self) -> SimState:
+        """Measure the current state (after the last step)."""
+        # plain floats on this hot path (a state per control period); every formula
+        # is the one of its numpy form (R(a)^T v, z_cross, dot) term for term
+        hx, hy, ha, hvx, hvy, hw, ox, oy, oa, ovx, ovy, ow = self._world.joint_states()
+        hq, hdq = np.array([hx, hy, ha]), np.array([hvx, hvy, hw])
+        oq, odq = np.array([ox, oy, oa]), np.array([ovx, ovy, ow])
+        wrench = np.array(self.hand_wrench_tuple())  # = hand_wrench()
+        c_h, s_h = math.cos(ha), math.sin(ha)
+        hand_twist = np.array([c_h * hvx + s_h * hvy, -s_h * hvx + c_h * hvy, hw])
+        # object point at H's origin, in H axes
+        vhx, vhy = ovx + -ow * (hy - oy), ovy + ow * (hx - ox)
+        object_twist = np.array([c_h * vhx + s_h * vhy, -s_h * vhx + c_h * vhy, ow])
+
+        # the contacts of the moment from the exact geometry (sgenv.geometry, MEASURE_GAP):
+        # every point of the engine goes to the nearest of them on its body pair
+        named = self._contact_model.detect((ox, oy, oa), (hx, hy, ha), MEASURE_GAP)
+        # every point of a table slab or the hand goes to the nearest contact of the moment
+        # on that body: per contact (body, predicted x, predicted y)
+        near = [(HAND if c.group == "hand" else c.surface, *c.position) for c in named]
+        radius = self._assign_radius
+        summed = self._contact_sums(near, radius, _TINY_WEIGHT) if self._contact_sums else None
+        if summed is None:  # no compiled form of the world's at the moment
+            summed = self._assign(near, radius)
+        force, tan_x, tan_y, pos_x, pos_y, nrm_x, nrm_y, wsum, pen, count, unmodeled, max_pen = (
+            summed
+        )
+        hypot = math.hypot
         moment = []
         by_name: dict[str, dict[str, Any]] = {}  # the fields of the contacts of the moment
         for i, c in enumerate(named):

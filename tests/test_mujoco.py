@@ -401,9 +401,11 @@ def _trajectory(
     disturbance: SimDisturbance | None = None,
     commands=_commands,
     periods: int = 8,
+    every: int = 0,
 ) -> list:
     """Per control period the joint states, the wrist reading, the realized modes and
-    forces of cube-palm under ``commands``, stepped with hold or with the per-step calls."""
+    forces of cube-palm under ``commands``, stepped with hold or with the per-step calls
+    (``fast`` and ``every`` > 0: the per-step calls in every ``every``-th period)."""
     from sgenv.control import HybridForceVelocityController
 
     sim = SharedGraspSim(
@@ -416,7 +418,7 @@ def _trajectory(
     for command in commands(sim.characteristic_length):
         for _ in range(periods):
             readings: list = []  # the reading each step's law got
-            if fast:
+            if fast and not (every and len(out) % every == every - 1):
                 sim.hold(ctl.law(command), 20, readings)
             else:
                 for _ in range(20):
@@ -476,6 +478,17 @@ def test_both_mujoco_loops_are_the_per_step_loop_to_the_bit(tier, commands, monk
         ctl = HybridForceVelocityController(0.05, MUJOCO.time_step)
         vx, vy, w = ctl.law(_more_commands(0.05)[2])((0.0, 0.0, 0.0))
         assert math.hypot(vx, vy, 0.05 * w) == pytest.approx(ctl.gains.max_force_speed)
+
+
+@pytest.mark.parametrize("tier", ["python", "compiled"])
+def test_both_mujoco_loops_between_per_step_periods_are_the_per_step_loop(tier, monkeypatch):
+    # periods of step() in between change the explicit friction's state behind the loops'
+    # backs (the compiled loop keeps its arrays from one call to the next otherwise)
+    slow = _trajectory("mujoco", False, periods=5)
+    with _loop_tier(tier, monkeypatch):
+        fast = _trajectory("mujoco", True, periods=5, every=2)
+    assert fast == slow
+    assert slow[-1] > 0  # the explicit sliding friction acted at a period's end
 
 
 @pytest.mark.parametrize("tier", ["python", "compiled"])
@@ -637,3 +650,72 @@ def test_compiled_sliding_friction_is_the_python_one_on_random_states(monkeypatc
         assert compiled == python
         outcomes.add((bool(python[1]), tuple(python[2])))
     assert len(outcomes) > 10  # explicit friction on and off, many dims patterns
+
+
+def _hex(x):
+    """Floats by their bits, recursively (lists, tuples)."""
+    if isinstance(x, float):
+        return x.hex()
+    if isinstance(x, (list, tuple)):
+        return [_hex(v) for v in x]
+    return x
+
+
+def test_compiled_contact_reading_is_the_python_one(monkeypatch):
+    # after each compiled period of cube-palm under commands that press, slide and turn
+    # it: MujocoWorld.contact_sums (compiled) against SharedGraspSim._assign (Python, of
+    # contact_points) for the contacts of the moment and for made-up ones (moved, more
+    # of them, other radii), and the whole state measured either way
+    from sgenv.mujoco_sim import CONTACT_TIE_MARGIN
+    from sgenv.physics import HAND
+    from sgenv.sim import _TINY_WEIGHT
+
+    with _loop_tier("compiled", monkeypatch):
+        sim = SharedGraspSim(load_scene("cube-palm"), MUJOCO)
+        from sgenv.control import HybridForceVelocityController
+
+        ctl = HybridForceVelocityController.for_sim(sim)
+        world, L = sim.world, sim.characteristic_length
+        rng = np.random.default_rng(11)
+        compared = compiled = 0
+        for command in _commands(L) + _more_commands(L):
+            for _ in range(4):
+                sim.hold(ctl.law(command), 20)
+                if world.data.ncon < 2:
+                    continue
+                state = sim.state()
+                sums = sim._contact_sums
+                monkeypatch.setattr(sim, "_contact_sums", None)  # the Python loop alone
+                assert repr(_hex(sim.state().__dict__)) == repr(_hex(state.__dict__))
+                monkeypatch.setattr(sim, "_contact_sums", sums)
+                pose = (*world._object_q.tolist(),)
+                hand = (*world._hand_q.tolist(),)
+                named = sim._contact_model.detect(pose, hand, 1e-3)
+                near = [(HAND if c.group == "hand" else c.surface, *c.position) for c in named]
+                bodies = sim._bodies
+                for trial in range(6):
+                    made = [
+                        (b, x + rng.normal(0, 2e-3), y + rng.normal(0, 2e-3)) for b, x, y in near
+                    ]
+                    if trial % 2:  # and more of them, on any body
+                        made += [
+                            (bodies[rng.integers(len(bodies))], *rng.normal(0.0, 0.05, 2))
+                            for _ in range(3)
+                        ]
+                    rng.shuffle(made)
+                    made = [(int(b), float(x), float(y)) for b, x, y in made]
+                    radius = sim._assign_radius * rng.choice([0.05, 0.3, 1.0, 3.0])
+                    fast = world.contact_sums(made, radius, _TINY_WEIGHT)
+                    compared += 1
+                    if fast is not None:
+                        compiled += 1
+                        assert _hex(fast) == _hex(list(sim._assign(made, radius)))
+        assert compared >= 100 and compiled == compared  # no tie among these
+        # a tie: a point halfway between two made-up contacts of its body
+        key, px, py = world.contact_points()[0][:3]
+        tie = [(key, px, py + 1e-3), (key, px, py - 1e-3)]
+        assert abs(math.hypot(0.0, 1e-3) - math.hypot(0.0, -1e-3)) <= CONTACT_TIE_MARGIN
+        assert world.contact_sums(tie, 1.0, _TINY_WEIGHT) is None
+        world.step()  # a Python step: the explicit friction's arrays are not the world's
+        assert world.contact_sums(near, 1.0, _TINY_WEIGHT) is None
+        sim.close()

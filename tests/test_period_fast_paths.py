@@ -134,26 +134,67 @@ def test_orthonormality_test_decides_as_numpy_does():
     assert decided == {True, False}
 
 
-def test_repeated_action_reuses_the_parsed_command_only_for_the_same_bits():
+def _terms_of(hfvc: Hfvc, controller) -> tuple:
+    """The law's terms written out from the Hfvc's arrays (sgenv.mujoco_loop.LAW's layout)."""
+    g = controller.gains
+    return (
+        *(float(v) for v in hfvc.R_a.flat),
+        *(float(v) for v in hfvc.eta_af),
+        *(float(v) for v in hfvc.omega_av),
+        float(hfvc.n_af),
+        controller.L,
+        controller._alpha,
+        float(g.force_gain),
+        float(g.max_force_speed),
+    )
+
+
+def test_the_law_of_a_command_is_the_law_of_its_plain_floats():
+    from sgenv.control import HybridForceVelocityController
+
+    rng = np.random.default_rng(5)
+    for n_af in range(4):
+        R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        omega, eta = rng.uniform(-0.1, 0.1, 3 - n_af), rng.uniform(-20.0, 20.0, n_af)
+        command = Hfvc.from_scaled(R, n_af, omega, eta, L)
+        by_hfvc, by_floats = (HybridForceVelocityController(L, 0.001) for _ in range(2))
+        law = by_hfvc.law(command)
+        plain = by_floats.law_of(R.tolist(), n_af, omega.tolist(), eta.tolist())
+        assert _bits(law.terms) == _bits(plain.terms) == _bits(_terms_of(command, by_hfvc))
+        for reading in rng.normal(0.0, 10.0, (5, 3)).tolist():  # the low-pass state too
+            assert _bits(law(reading)) == _bits(plain(reading))
+        assert _bits(by_hfvc._filtered) == _bits(by_floats._filtered)
+
+
+def test_a_step_runs_the_law_of_the_parsed_action_and_reuses_it_only_for_the_same_bits():
     env = SharedGraspEnv("cube-palm", "pivot-slide")
     env.reset(seed=0)
+    ctl = env.controller
+
+    def same_law(action) -> tuple:  # env._law's terms and those of parse_action's Hfvc
+        law = env._law(action)
+        assert _bits(law.terms) == _bits(_terms_of(parse_action(action, L), ctl))
+        return law.terms
+
     action = Hfvc.from_scaled(np.eye(3), 1, np.array([0.05, 0.0]), np.array([15.0]), L).to_action()
-    first = env._command(action)
-    assert _bits(dataclasses.asdict(first)) == _bits(dataclasses.asdict(parse_action(action, L)))
-    assert env._command(action) is first  # a held plan: the same dict again
+    same_law(action)
+    first = env._last_command
+    same_law(action)
+    assert env._last_command is first  # a held plan: the same dict again
     copied = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in action.items()}
-    assert env._command(copied) is first  # the same bits
+    same_law(copied)
+    assert env._last_command is first  # the same bits
     action["omega_av"][1] = -0.0  # equal as floats, other bits: parsed again
-    second = env._command(action)
-    assert second is not first and np.signbit(second.omega_av[1])
+    terms = same_law(action)
+    assert env._last_command is not first and np.signbit(terms[11])  # [eta; omega]: omega[1]
     action["omega_av"][0] = 0.06
-    assert env._command(action).omega_av[0] == 0.06
+    assert same_law(action)[10] == 0.06
     shrunk = dict(action, R_a=np.eye(3) * 0.999)  # not orthonormal: its polar factor, I
-    assert np.allclose(env._command(shrunk).R_a, np.eye(3), rtol=0.0, atol=1e-15)
+    assert np.allclose(same_law(shrunk)[:9], np.eye(3).ravel(), rtol=0.0, atol=1e-15)
     with pytest.raises(ValueError, match=r"action\.eta_af"):
-        env._command(dict(action, eta_af=np.array([500.0, 0.0, 0.0])))
+        env._law(dict(action, eta_af=np.array([500.0, 0.0, 0.0])))
     with pytest.raises(ValueError, match=r"action\.omega_av"):
-        env._command(dict(action, omega_av=np.array([np.nan, 0.0, 0.0])))
+        env._law(dict(action, omega_av=np.array([np.nan, 0.0, 0.0])))
     env.close()
 
 
