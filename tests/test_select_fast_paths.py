@@ -243,8 +243,8 @@ def test_first_second_and_later_requests_plan_the_same(name):
 
 def test_warm_up_loads_both_paths_of_algorithm_1():
     # A long-running planner warms up before its first request: the one compiled pass
-    # (a geometry seen first) and the kernel-by-kernel path (a kept analysis) both ran,
-    # so neither is loaded inside a control period.
+    # (a geometry seen first), the kernel-by-kernel path (a kept analysis) and the one
+    # pass with a kept hand group all ran, so none is loaded inside a control period.
     from planner_service.core import _jit, batch, wrench_stamping
     from planner_service.core.local import LocalPlanner
 
@@ -255,6 +255,7 @@ def test_warm_up_loads_both_paths_of_algorithm_1():
         return
     assert _jit.is_compiled()
     assert wrench_stamping._select_pass.signatures  # the one pass, compiled
+    assert wrench_stamping._select_pass_hand.signatures  # the one pass, hand group kept
     assert batch._stamp_modes_flat.signatures  # the kernel-by-kernel path
 
 

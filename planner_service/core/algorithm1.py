@@ -15,6 +15,12 @@ returns only the dozen arrays a :class:`~planner_service.core.wrench_stamping.Se
 is built from. The cones themselves stay inside it; a caller that wants them (the
 per-mode API, the caches of a scene seen again) uses the kernel-by-kernel path.
 
+:func:`_select_pass_hand` is the same pass with the hand group given (its modes and
+cones depend on the hand rows only, which a pose change leaves as they are: a replan
+after the hand moved reuses a kept
+:class:`~planner_service.core.modes.GroupModes`); both run :func:`_select_groups`
+after the enumeration.
+
 Not here: goals of more than :data:`~planner_service.core.batch.MAX_KERNEL_GOAL_ROWS`
 rows, whose reachability Python decides per mode, and the choice of force's angles
 (numpy's ``arctan2`` between the passes, :mod:`planner_service.core.force_choice`).
@@ -26,8 +32,9 @@ import numpy as np
 
 from planner_service.core._jit import kernel
 from planner_service.core.batch import REACH_UNKNOWN, _analyze, _stamp_modes
+from planner_service.core.cones import PackedCones
 from planner_service.core.force_choice import _pending_projections
-from planner_service.core.modes import _F, GroupRows, _group_data
+from planner_service.core.modes import _F, GroupData, GroupRows, _group_data
 
 
 @kernel
@@ -88,6 +95,39 @@ def _select_pass(
     """
     env = _group_data(GroupRows(env_normal, env_tangent, env_edges), max_contacts, tol)
     hand = _group_data(GroupRows(hand_normal, hand_tangent, hand_edges), max_contacts, tol)
+    return _select_groups(
+        env,
+        hand,
+        env_normal,
+        env_tangent,
+        hand_normal,
+        hand_tangent,
+        G,
+        b,
+        tol,
+        rank_tol,
+        eigen_tol,
+        zero_velocity_tol,
+    )
+
+
+@kernel
+def _select_groups(
+    env: GroupData,
+    hand: GroupData,
+    env_normal: np.ndarray,
+    env_tangent: np.ndarray,
+    hand_normal: np.ndarray,
+    hand_tangent: np.ndarray,
+    G: np.ndarray,
+    b: np.ndarray,
+    tol: float,
+    rank_tol: float,
+    eigen_tol: float,
+    zero_velocity_tol: float,
+) -> tuple[np.ndarray, ...]:
+    """:func:`_select_pass` from the two groups' :class:`~planner_service.core.modes.GroupData`
+    (everything after the enumeration; the same returns)."""
     env_af = _all_fixed_index(env.codes)
     hand_af = _all_fixed_index(hand.codes)
     analysis = _analyze(env.wrench_cones, hand.wrench_cones, env_af, hand_af, tol)
@@ -139,4 +179,48 @@ def _select_pass(
         kinds,
         vectors,
         has_hint,
+    )
+
+
+@kernel
+def _select_pass_hand(
+    env_normal: np.ndarray,
+    env_tangent: np.ndarray,
+    env_edges: np.ndarray,
+    hand_normal: np.ndarray,
+    hand_tangent: np.ndarray,
+    hand_codes: np.ndarray,
+    hw_rays, hw_lineality, hw_facets, hw_span, hw_complement, hw_offsets,
+    hf_rays, hf_lineality, hf_facets, hf_span, hf_complement, hf_offsets,
+    G: np.ndarray,
+    b: np.ndarray,
+    max_contacts: int,
+    tol: float,
+    rank_tol: float,
+    eigen_tol: float,
+    zero_velocity_tol: float,
+) -> tuple[np.ndarray, ...]:  # fmt: skip
+    """:func:`_select_pass` with the hand group given (its codes, packed wrench cones and
+    packed faces, as arrays: a :class:`~planner_service.core.modes.GroupModes` kept from
+    an earlier request on the same hand rows, which :func:`_group_data` would compute
+    again bit for bit): a replan after a pose change enumerates the environment group only."""
+    env = _group_data(GroupRows(env_normal, env_tangent, env_edges), max_contacts, tol)
+    hand = GroupData(
+        hand_codes,
+        PackedCones(hw_rays, hw_lineality, hw_facets, hw_span, hw_complement, hw_offsets),
+        PackedCones(hf_rays, hf_lineality, hf_facets, hf_span, hf_complement, hf_offsets),
+    )
+    return _select_groups(
+        env,
+        hand,
+        env_normal,
+        env_tangent,
+        hand_normal,
+        hand_tangent,
+        G,
+        b,
+        tol,
+        rank_tol,
+        eigen_tol,
+        zero_velocity_tol,
     )

@@ -155,7 +155,22 @@ class Hfvc:
         # Rows as matrix products R D and R D⁻¹ (not scale_twist/scale_wrench of the rows):
         # the same numbers, and the same signs of zero (-0.0 * 1 + 0.0 * 0 = 0.0) as the
         # planner's JSON has always had.
-        return cls(n, PLANAR_DIM - n, R, R[n:] @ d, omega, R[:n] @ d_inv, eta)
+        if validate or cls is not Hfvc:
+            return cls(n, PLANAR_DIM - n, R, R[n:] @ d, omega, R[:n] @ d_inv, eta)
+        # The planner's path (one HFVC per solved mode): the fields written straight into
+        # the new object, as __init__ would (a frozen dataclass's __init__ sets each
+        # through object.__setattr__; Hfvc has no __post_init__), at a third of the cost.
+        h = object.__new__(Hfvc)
+        h.__dict__.update(
+            n_af=n,
+            n_av=PLANAR_DIM - n,
+            R_a=R,
+            velocity_rows=R[n:] @ d,
+            omega_av=omega,
+            force_rows=R[:n] @ d_inv,
+            eta_af=eta,
+        )
+        return h
 
     @classmethod
     def velocity(cls, twist: Any, characteristic_length: float) -> Hfvc:

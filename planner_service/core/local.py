@@ -7,6 +7,7 @@ same interface over Zenoh.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 from collections.abc import Mapping
@@ -30,6 +31,9 @@ from planner_service.core.wrench_stamping import Selection
 
 NS_PER_MS = 1e6
 WARM_UP_SCENE = "cube-palm"  # bundled example run by LocalPlanner.warm_up
+#: How far (m) LocalPlanner.warm_up moves the hand for its last plan: a new geometry
+#: with the same hand rows (any non-zero shift that keeps the scene valid; 1 mm).
+WARM_UP_SHIFT = 1e-3
 
 SceneLike = Scene | Mapping[str, Any] | str | os.PathLike[str]
 GoalLike = Goal | Mapping[str, Any] | None
@@ -176,8 +180,9 @@ class LocalPlanner:
         """Switch to the compiled kernels and plan on a bundled example, so that they
         are loaded before the first request; returns seconds taken.
 
-        Both of Algorithm 1's paths are loaded: the one compiled pass of a geometry
-        seen for the first time, and the kernel-by-kernel path with a kept analysis
+        Algorithm 1's three paths are loaded: the one compiled pass of a geometry
+        seen for the first time, the kernel-by-kernel path with a kept analysis, and
+        the one pass with a kept hand group (a new pose of known hand contacts)
         (:func:`planner_service.core.planner.select`).
         """
         t0 = time.perf_counter()
@@ -189,6 +194,10 @@ class LocalPlanner:
         self.modes(scene)  # keeps the scene's analysis
         if scene.goal is not None:
             self.plan(scene)  # on the kept analysis
+            # The hand moved (a new geometry, the same hand rows): the kept hand group.
+            x, y = scene.hand.position
+            moved = dataclasses.replace(scene.hand, position=(x + WARM_UP_SHIFT, y))
+            self.plan(dataclasses.replace(scene, hand=moved))
         return time.perf_counter() - t0
 
     def close(self) -> None:

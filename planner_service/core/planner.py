@@ -32,6 +32,7 @@ from planner_service.core.wrench_stamping import (
     Candidate,
     ModeAnalysis,
     Selection,
+    kept_hand_group,
     select_in_one_pass,
     shared_grasping_control,
     wrench_stamping,
@@ -244,9 +245,11 @@ def select(
     L = _characteristic_length(scene, characteristic_length)
     key = _geometry_key(scene, L)
     if key not in SCENE_ANALYSES and key not in SEEN_ONCE and len(g.G) <= MAX_KERNEL_GOAL_ROWS:
-        # A geometry seen for the first time: one compiled pass that keeps nothing.
-        # Seen again, its analysis is built and kept (below), so that the requests
-        # after that reuse its modes and cones.
+        # A geometry seen for the first time: one compiled pass that keeps nothing
+        # but, from the second time its hand rows are met, the hand group (a pose
+        # change leaves them as they are: kept_hand_group). Seen again, its analysis is
+        # built and kept (below), so that the requests after that reuse its modes and
+        # cones, and the same goal again its stamps.
         system = ContactSystem.from_scene(scene, L)
         if system.rows_checked:  # else the checks of the path below raise
             SEEN_ONCE[key] = None
@@ -254,7 +257,7 @@ def select(
                 with contextlib.suppress(KeyError):  # another thread dropped it first
                     SEEN_ONCE.popitem(last=False)
             G, b = _scaled_goal(g, system.characteristic_length)
-            return select_in_one_pass(system, G, b, kf, scene.name)
+            return select_in_one_pass(system, G, b, kf, scene.name, kept_hand_group(system))
     a = _analysis(scene, L, key)
     G, b = _scaled_goal(g, a.system.characteristic_length)
     return shared_grasping_control(a, G, b, kf, scene.name)

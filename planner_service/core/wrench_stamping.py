@@ -33,13 +33,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
 from functools import cached_property, lru_cache
-from typing import TYPE_CHECKING, Any, NamedTuple
+from itertools import takewhile
+from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
 import numpy as np
 
 from planner_service.core import batch as _b
 from planner_service.core import force_choice as _fc
-from planner_service.core.algorithm1 import _select_pass
+from planner_service.core.algorithm1 import _select_pass, _select_pass_hand
 from planner_service.core.cones import (
     TOL,
     AngularSet,
@@ -59,7 +60,6 @@ from planner_service.core.modes import (
     GroupModes,
     ModeSpace,
     _codes_to_strings,
-    _contiguous,
     cached_attribute,
 )
 from planner_service.core.scene import DEFAULT_FORCE_MAGNITUDE, MAX_CONTACTS_PER_GROUP
@@ -80,6 +80,7 @@ __all__ = [
     "direction_angle",
     "force_projections",
     "goal_reachable",
+    "kept_hand_group",
     "scaled_goal",
     "select_in_one_pass",
     "shared_grasping_control",
@@ -212,6 +213,16 @@ class LazyCandidates:
             raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
 
+#: Which candidates a result document lists: every mode with its status, or only the
+#: solutions (a plan request's ``options.candidates``).
+CandidateChoice = Literal["all", "solutions"]
+CANDIDATE_CHOICES: tuple[str, ...] = ("all", "solutions")
+
+
+def _is_solution(candidate: Candidate) -> bool:
+    return candidate.status == Status.SOLUTION
+
+
 @dataclass(frozen=True, eq=False)
 class Selection(LazyCandidates):
     """Result of Algorithm 1 (or of WrenchStamping for one mode).
@@ -241,21 +252,44 @@ class Selection(LazyCandidates):
 
     @classmethod
     def _lazy(
-        cls, scene: str, best: Candidate | None, build: Callable[[], tuple[Candidate, ...]]
+        cls,
+        scene: str,
+        best: Candidate | None,
+        build: Callable[[], tuple[Candidate, ...]],
+        solutions: Callable[[], tuple[Candidate, ...]] | None = None,
     ) -> Selection:
-        """A selection whose ``candidates`` are ``build()``, called on first access."""
+        """A selection whose ``candidates`` are ``build()``, called on first access
+        (``solutions``: what builds :attr:`solutions` alone, before that)."""
         obj = object.__new__(cls)
         object.__setattr__(obj, "scene", scene)
         object.__setattr__(obj, "best", best)
         obj.__dict__["_build_candidates"] = build
+        if solutions is not None:
+            obj.__dict__["_build_solutions"] = solutions
         return obj
 
-    def to_dict(self) -> dict[str, Any]:
-        """The JSON document of ``planner-service select --json``."""
+    @property
+    def solutions(self) -> tuple[Candidate, ...]:
+        """The candidates with an HFVC (status ``solution``), by decreasing Ψ: the head
+        of ``candidates``, which lists the solutions first. A batched result not yet
+        asked for its ``candidates`` builds only these (the same objects ``candidates``
+        holds once built)."""
+        made = self.__dict__.get("_solutions")
+        if made is None:
+            build = None if "candidates" in self.__dict__ else self.__dict__.get("_build_solutions")
+            made = build() if build is not None else tuple(takewhile(_is_solution, self.candidates))
+            self.__dict__["_solutions"] = made
+        return made
+
+    def to_dict(self, candidates: CandidateChoice = "all") -> dict[str, Any]:
+        """The JSON document of ``planner-service select --json``; with ``candidates=
+        "solutions"`` its ``candidates`` are :attr:`solutions` only (a plan request's
+        ``options.candidates``)."""
+        listed = self.candidates if candidates == "all" else self.solutions
         return {
             "scene": self.scene,
             "best": None if self.best is None else self.best.to_dict(),
-            "candidates": [c.to_dict() for c in self.candidates],
+            "candidates": [c.to_dict() for c in listed],
         }
 
     @classmethod
@@ -337,6 +371,12 @@ class ModeAnalysis:
         return arrays
 
     @cached_attribute
+    def _stamp_cache(self) -> OrderedDict[tuple[bytes, bytes], _Stamped]:
+        """What :func:`shared_grasping_control` computed for each recent goal on this
+        analysis (see :data:`STAMP_CACHE_SIZE`)."""
+        return OrderedDict()
+
+    @cached_attribute
     def _all_fixed(self) -> tuple[int, int]:
         """Positions of the all-fixed mode in the two groups' modes (a scan of a few
         strings: a cold select needs no group's :attr:`GroupModes.index`)."""
@@ -396,12 +436,14 @@ _ZERO_CONE = cone_from_generators(np.zeros((0, 3)))
 
 def clear_caches() -> None:
     """Forget the replan caches (:meth:`GroupModes.cached`, the analyses of their pairs
-    and the planner's analyses by scene geometry, :data:`SCENE_ANALYSES`), and which
-    geometries were seen once (:data:`SEEN_ONCE`)."""
+    and the planner's analyses by scene geometry, :data:`SCENE_ANALYSES`, with the
+    stamps of their goals), and which geometries and hand groups were seen once
+    (:data:`SEEN_ONCE`, :data:`HANDS_SEEN_ONCE`)."""
     _ANALYSIS_CACHE.clear()
     _GROUP_CACHE.clear()
     SCENE_ANALYSES.clear()
     SEEN_ONCE.clear()
+    HANDS_SEEN_ONCE.clear()
 
 
 # ModeAnalysis.arrays of a pair of groups (both from GroupModes.cached when the scene
@@ -418,6 +460,46 @@ SCENE_ANALYSES: OrderedDict[bytes, ModeAnalysis] = OrderedDict()
 #: :func:`select_in_one_pass`, which keeps no analysis; the next request on one of them
 #: builds and keeps its :class:`ModeAnalysis`. Bounded like the group cache.
 SEEN_ONCE: OrderedDict[bytes, None] = OrderedDict()
+
+#: Hand groups (keys of :meth:`GroupModes.cached`: the exact bytes of the hand rows)
+#: that :func:`kept_hand_group` has met once; met again, the group is built and kept,
+#: so that the one-pass selections after that enumerate the environment group only.
+#: Bounded like the group cache.
+HANDS_SEEN_ONCE: OrderedDict[tuple[int, bytes, bytes, bytes], None] = OrderedDict()
+
+#: Goals whose stamps (the kernels' answer up to the force command) each
+#: :class:`ModeAnalysis` keeps for :func:`shared_grasping_control`: the same request
+#: again, or a control loop alternating between a few goals on one geometry, skips the
+#: stamping and the choice of force. Each entry is a few kilobytes (arrays of the modes).
+STAMP_CACHE_SIZE = 8
+
+
+class _Stamped(NamedTuple):
+    """The stamps of one goal on one analysis and their choices of force (``None``
+    when no mode was pending)."""
+
+    stamps: _b.Stamps
+    choices: _fc.ForceChoices | None
+
+
+def kept_hand_group(system: ContactSystem) -> GroupModes | None:
+    """The hand group of ``system`` (rows checked) if it is worth reusing: kept by
+    :meth:`GroupModes.cached`, or met once before (:data:`HANDS_SEEN_ONCE`), when it is
+    built and kept now; ``None`` the first time these hand rows are met.
+
+    The group depends on the hand rows only (hand contacts in H, their μ, L), which a
+    pose change leaves as they are; the key is their exact bytes, as in
+    :meth:`GroupModes.cached`.
+    """
+    n, t, e = system.hand_normal, system.hand_tangent, system.hand_edges
+    key = (n.shape[0], n.tobytes(), t.tobytes(), e.tobytes())
+    if key not in _GROUP_CACHE and key not in HANDS_SEEN_ONCE:
+        HANDS_SEEN_ONCE[key] = None
+        while len(HANDS_SEEN_ONCE) > GROUP_CACHE_SIZE:
+            with contextlib.suppress(KeyError):  # another thread dropped it first
+                HANDS_SEEN_ONCE.popitem(last=False)
+        return None
+    return GroupModes._cached(n, t, e)
 
 
 def scaled_goal(
@@ -809,10 +891,26 @@ def shared_grasping_control(
     Selection
         All modes with their status; ``best`` is the solution of highest Ψ > 0.
     """
-    n = analysis.arrays.feasible.shape[0]
-    st = _stamps(analysis, G, b, _all_asked(n))
-    choices = _choices(analysis, st) if (st.status == _b.PENDING).any() else None
-    return _selection(_modes_of(analysis), st, choices, force_magnitude, scene)
+    G = np.ascontiguousarray(G, dtype=float).reshape(-1, 6)
+    b = np.ascontiguousarray(b, dtype=float).reshape(-1)
+    # Keyed on the goal's exact bytes; the rest of what the stamps depend on is the
+    # analysis itself (its contact rows) and the tolerances (module constants).
+    # K_F and the scene name only enter the candidates, built fresh below.
+    key = (G.tobytes(), b.tobytes())
+    cache = analysis._stamp_cache
+    kept = cache.get(key)
+    if kept is None:
+        n = analysis.arrays.feasible.shape[0]
+        st = _stamps(analysis, G, b, _all_asked(n))
+        choices = _choices(analysis, st) if (st.status == _b.PENDING).any() else None
+        kept = cache[key] = _Stamped(st, choices)
+        while len(cache) > STAMP_CACHE_SIZE:
+            with contextlib.suppress(KeyError):  # another thread dropped it first
+                cache.popitem(last=False)
+    else:
+        with contextlib.suppress(KeyError):  # another thread dropped it meanwhile
+            cache.move_to_end(key)
+    return _selection(_modes_of(analysis), kept.stamps, kept.choices, force_magnitude, scene)
 
 
 def _selection(
@@ -823,48 +921,73 @@ def _selection(
     scene: str,
 ) -> Selection:
     """Algorithm 1's :class:`Selection` from the kernels' stamps and choices of force:
-    only the pending and solved modes become candidates now, the others when
-    :attr:`Selection.candidates` is first read."""
+    only the best candidate is built now, the others when :attr:`Selection.candidates`
+    is first read."""
     status = st.status
     n = status.shape[0]
-    finished = {
-        k: _candidate_at(modes, st, choices, k, force_magnitude)
-        for k in ((status == _b.PENDING) | (status == _b.SOLUTION)).nonzero()[0].tolist()
-    }
+    finished = ((status == _b.PENDING) | (status == _b.SOLUTION)).nonzero()[0].tolist()
+    # Ψ of each solution (mode k), read from the arrays as _candidate_at reads them:
+    # Φ_c is +∞ without force-controlled directions, else the choice's.
+    psi_of: dict[int, float] = {}
+    for k in finished:
+        code = int(status[k])
+        if code == _b.PENDING:
+            assert choices is not None
+            code = int(choices.status[k])
+        if code == _b.SOLUTION:
+            phi_c = math.inf
+            if int(st.n_av[k]) < 3:
+                assert choices is not None
+                phi_c = float(choices.phi_c[k])
+            psi_of[k] = min(phi_c, float(modes.phi_g[k]))
     # The best: first in the order of _sort_candidates among the solutions with Ψ > 0
-    # (decreasing Ψ, then decreasing Φ_g, then mode order), found among the few
-    # finished candidates; the full order is built only with the candidates.
+    # (decreasing Ψ, then decreasing Φ_g, then mode order); the full order is built only
+    # with the candidates.
     best_k = None
     best_key: tuple[float, float, int] | None = None
-    for k, c in finished.items():
-        if c.status == Status.SOLUTION and c.psi > 0:
-            key = (-c.psi, -c.phi_g, k)
+    for k, psi_k in psi_of.items():
+        if psi_k > 0:
+            key = (-psi_k, -float(modes.phi_g[k]), k)
             if best_key is None or key < best_key:
                 best_k, best_key = k, key
-    best = None if best_k is None else finished[best_k]
+    best = None if best_k is None else _candidate_at(modes, st, choices, best_k, force_magnitude)
+    made: dict[int, Candidate] = {}  # one object per mode, whichever list asks first
+    if best_k is not None and best is not None:
+        made[best_k] = best
+
+    def candidate(k: int) -> Candidate:
+        c = made.get(k)
+        if c is None:
+            c = made[k] = _candidate_at(modes, st, choices, k, force_magnitude)
+        return c
+
+    def solutions() -> tuple[Candidate, ...]:
+        # the head of build()'s order: the solutions by (-Ψ, -Φ_g, mode order)
+        order = sorted(psi_of, key=lambda k: (-psi_of[k], -float(modes.phi_g[k]), k))
+        return tuple(candidate(k) for k in order)
 
     def build() -> tuple[Candidate, ...]:
         solution = np.zeros(n, np.bool_)
         psi = np.zeros(n)
-        for k, c in finished.items():
-            if c.status == Status.SOLUTION:
-                solution[k] = True
-                psi[k] = c.psi
+        for k, psi_k in psi_of.items():
+            solution[k] = True
+            psi[k] = psi_k
         phi_g = np.where(status == _b.F_INFEASIBLE, 0.0, modes.phi_g)
         # Solutions by decreasing Ψ, then the others by decreasing Φ_g, ties in mode
         # order (the order of _sort_candidates; lexsort is stable, its last key is the first).
         order = np.lexsort((np.arange(n), -phi_g, -psi, ~solution)).tolist()
-        # The modes not finished above were dropped by the kernels (never pending).
+        # The modes not pending or solved were dropped by the kernels.
         codes, margins = status.tolist(), modes.phi_g.tolist()
         env, hand, nh = modes.env, modes.hand, len(modes.hand)
+        done = set(finished)
         return tuple(
-            finished[k]
-            if k in finished
+            candidate(k)
+            if k in done
             else _dropped(env[k // nh] + hand[k % nh], codes[k], margins[k])
             for k in order
         )
 
-    return Selection._lazy(scene, best, build)
+    return Selection._lazy(scene, best, build, solutions)
 
 
 #: ``Stamps.compatible`` of a one-pass selection: the choice of force's first pass
@@ -878,6 +1001,7 @@ def select_in_one_pass(
     b: np.ndarray,
     force_magnitude: float = DEFAULT_FORCE_MAGNITUDE,
     scene: str = "",
+    hand: GroupModes | None = None,
 ) -> Selection:
     """Algorithm 1 on a contact system seen for the first time: the answer of
     :func:`shared_grasping_control` (the same bits) from one compiled call
@@ -886,7 +1010,47 @@ def select_in_one_pass(
 
     ``system`` must have its rows checked (:attr:`ContactSystem.rows_checked`) and the
     scaled goal at most :data:`~planner_service.core.batch.MAX_KERNEL_GOAL_ROWS` rows.
+    ``hand``, if given, must be the hand group of ``system``'s very hand rows (as
+    :func:`kept_hand_group` returns it): the call then enumerates the environment group
+    only (:func:`~planner_service.core.algorithm1._select_pass_hand`), with the same bits.
     """
+    G = np.ascontiguousarray(G, dtype=float).reshape(-1, 6)
+    b = np.ascontiguousarray(b, dtype=float).reshape(-1)
+    # Rows checked: C-contiguous float64 of the kernels' shapes already.
+    if hand is None:
+        out = _select_pass(
+            system.env_normal,
+            system.env_tangent,
+            system.env_edges,
+            system.hand_normal,
+            system.hand_tangent,
+            system.hand_edges,
+            G,
+            b,
+            MAX_CONTACTS_PER_GROUP,
+            TOL,
+            RANK_TOL,
+            EIGEN_TOL,
+            ZERO_VELOCITY_TOL,
+        )
+    else:
+        out = _select_pass_hand(
+            system.env_normal,
+            system.env_tangent,
+            system.env_edges,
+            system.hand_normal,
+            system.hand_tangent,
+            hand.code_array,
+            *hand.wrench_cones.packed,
+            *hand.faces.packed,
+            G,
+            b,
+            MAX_CONTACTS_PER_GROUP,
+            TOL,
+            RANK_TOL,
+            EIGEN_TOL,
+            ZERO_VELOCITY_TOL,
+        )
     (
         env_codes,
         hand_codes,
@@ -900,21 +1064,7 @@ def select_in_one_pass(
         kinds,
         vectors,
         has_hint,
-    ) = _select_pass(
-        _contiguous(system.env_normal),
-        _contiguous(system.env_tangent),
-        _contiguous(system.env_edges, (-1, 2, 3)),
-        _contiguous(system.hand_normal),
-        _contiguous(system.hand_tangent),
-        _contiguous(system.hand_edges, (-1, 2, 3)),
-        np.ascontiguousarray(G, dtype=float).reshape(-1, 6),
-        np.ascontiguousarray(b, dtype=float).reshape(-1),
-        MAX_CONTACTS_PER_GROUP,
-        TOL,
-        RANK_TOL,
-        EIGEN_TOL,
-        ZERO_VELOCITY_TOL,
-    )
+    ) = out
     st = _b.Stamps(status, n_av, R_a, omega_av, _NO_COMPATIBLE, compatible_offsets)
     choices = None
     if (status == _b.PENDING).any():
@@ -923,7 +1073,7 @@ def select_in_one_pass(
         )
     modes = _Modes(
         _codes_to_strings(env_codes),
-        _codes_to_strings(hand_codes),
+        _codes_to_strings(hand_codes) if hand is None else hand.modes,
         phi_g,
         system.characteristic_length,
     )
