@@ -25,9 +25,11 @@ then 1 and 2 ``planner-service serve`` processes joined to it as Zenoh clients, 
 ``--clients`` closed-loop :class:`~planner_service.service.pool.PlannerPool` clients
 (``--client-processes``: each in its own process, so the clients' Python does not
 share one GIL). Each server count is measured ``--pool-repeats`` times, alternating;
-medians and their ratio are printed::
+medians and their ratio are printed; ``--candidates solutions`` asks for the short
+replies a control loop asks for (only the modes with an HFVC)::
 
     python benchmarks/bench_service.py --pool [--clients 4] [--client-processes]
+        [--candidates all|solutions]
 """
 
 from __future__ import annotations
@@ -132,7 +134,14 @@ def cli_command(*args: str) -> list[str]:
 
 
 def _pool_client(
-    endpoint: str, scene_name: str, duration: float, barrier: Any, out: Any, mode: str, servers: int
+    endpoint: str,
+    scene_name: str,
+    duration: float,
+    barrier: Any,
+    out: Any,
+    mode: str,
+    servers: int,
+    candidates: str = "all",
 ) -> None:
     """One closed-loop pool client: plan until ``duration`` s after the barrier; put the count."""
     from planner_service.service.pool import PlannerPool
@@ -149,13 +158,13 @@ def _pool_client(
         ) as client:
             client.wait_for_servers(servers, START_TIMEOUT_S)
             for _ in range(POOL_WARM_UP_REQUESTS):
-                client.plan(scene)
+                client.plan(scene, candidates=candidates)  # type: ignore[arg-type]
             barrier.wait()
             before = client.stats().resent
             end = time.perf_counter() + duration
             n = 0
             while time.perf_counter() < end:
-                client.plan(scene)
+                client.plan(scene, candidates=candidates)  # type: ignore[arg-type]
                 n += 1
             count, resent = n, client.stats().resent - before
     finally:
@@ -179,6 +188,7 @@ def pool_throughput(
     processes: bool,
     watch: dict[str, list[int]],
     mode: str,
+    candidates: str = "all",
 ) -> tuple[float, dict[str, float]]:
     """Requests/s of ``clients`` closed-loop pool clients (threads or processes) over
     ``duration`` s, and the CPU seconds per request of each role (pids in ``watch``)."""
@@ -192,7 +202,8 @@ def pool_throughput(
         out: Any = ctx.Queue()
         workers: list[Any] = [
             ctx.Process(
-                target=_pool_client, args=(endpoint, SCENE, duration, barrier, out, mode, n)
+                target=_pool_client,
+                args=(endpoint, SCENE, duration, barrier, out, mode, n, candidates),
             )
             for _ in range(clients)
         ]
@@ -201,7 +212,8 @@ def pool_throughput(
         out = queue_mod.SimpleQueue()
         workers = [
             threading.Thread(
-                target=_pool_client, args=(endpoint, SCENE, duration, barrier, out, mode, n)
+                target=_pool_client,
+                args=(endpoint, SCENE, duration, barrier, out, mode, n, candidates),
             )
             for _ in range(clients)
         ]
@@ -292,7 +304,13 @@ def run_pool(args: argparse.Namespace) -> None:
             watch = {"router": [router.pid], "servers": [p.pid for p in servers[:n]]}
             for _ in range(args.pool_repeats):
                 rate, per_request = pool_throughput(
-                    endpoint, args.clients, args.duration, args.client_processes, watch, client_mode
+                    endpoint,
+                    args.clients,
+                    args.duration,
+                    args.client_processes,
+                    watch,
+                    client_mode,
+                    args.candidates,
                 )
                 results[n].append(rate)
                 cpu[n].append(per_request)
@@ -302,7 +320,8 @@ def run_pool(args: argparse.Namespace) -> None:
             f"planner pool benchmark, scene {SCENE}, {args.topology}: router + "
             f"`planner-service serve` processes "
             f"({args.workers} {args.executor} workers each), {args.clients} client {kind}, "
-            f"{args.pool_repeats} x {args.duration:g} s per count"
+            f"{args.pool_repeats} x {args.duration:g} s per count, replies listing "
+            f"{args.candidates} candidates (options.candidates)"
         )
         print(f"{'median':>12s}  quantity")
         for n in POOL_SERVER_COUNTS:
@@ -356,6 +375,12 @@ def main() -> None:
         "--client-processes", action="store_true", help="--pool: one process per client"
     )
     parser.add_argument("--pool-repeats", type=int, default=3, help="--pool: runs per server count")
+    parser.add_argument(
+        "--candidates",
+        choices=("all", "solutions"),
+        default="all",
+        help="--pool: the requests' options.candidates (solutions: the replies of a control loop)",
+    )
     parser.add_argument(
         "--topology",
         choices=("router", "mesh"),

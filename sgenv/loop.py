@@ -56,7 +56,12 @@ from planner_service.core.errors import PlannerError
 from planner_service.core.hfvc import Hfvc
 from planner_service.core.local import LocalPlanner, Planner
 from planner_service.core.scene import scene_from_dict, scene_to_dict
-from planner_service.core.wrench_stamping import Candidate, Status
+from planner_service.core.wrench_stamping import (
+    CANDIDATE_CHOICES,
+    Candidate,
+    CandidateChoice,
+    Status,
+)
 from planner_service.service.client import (
     PlannerClient,
     PlannerServiceError,
@@ -156,11 +161,16 @@ def ask(planner: Planner, request: PlanRequest, timeout: float | None = None) ->
     # only best unless the reply is logged or inspected; the selection keeps what they
     # are made of, so they are the same whenever made).
     best = selection.best
+    listed = (
+        (lambda: selection.candidates)
+        if request.option("candidates") in (None, "all")
+        else (lambda: selection.solutions)
+    )
     return PlanReply.lazy(
         request_id=request.request_id,
         scene=selection.scene,
         best=None if best is None else best.to_dict(),
-        candidates=lambda: [c.to_dict() for c in selection.candidates],
+        candidates=lambda: [c.to_dict() for c in listed()],
         compute_ms=compute_ms,
         planner_version=planner_service.__version__,
     )
@@ -445,6 +455,13 @@ class PlannerInTheLoop(gym.Wrapper):
         (:class:`sgenv.geometry.HandPoseEstimator`, as a robot without vision), whose
         error accumulates where the planned contacts do not pin the object (each period
         the estimate is settled so that the planned contacts touch their surfaces).
+    reply_candidates : {"all", "solutions"}, optional
+        Which modes the planner's replies list (the requests' ``options.candidates``):
+        every mode with its status, or only those with an HFVC. Default: ``all`` when a
+        logger records the replies or a mode is fixed (the loop then reads its status),
+        else ``solutions`` -- the loop reads only the best, and a reply of a few
+        candidates is a fraction of the encoding and decoding of one that lists all 81
+        modes of the cube-palm scene.
 
     Notes
     -----
@@ -471,8 +488,15 @@ class PlannerInTheLoop(gym.Wrapper):
         mode: str | Mapping[str, str] | None = None,
         pose_source: str = "truth",
         replan_every_period: bool = False,
+        reply_candidates: CandidateChoice | None = None,
     ) -> None:
         super().__init__(env)
+        if reply_candidates is not None and reply_candidates not in CANDIDATE_CHOICES:
+            raise ValueError(
+                f"reply_candidates: must be one of {', '.join(CANDIDATE_CHOICES)}, "
+                f"got {reply_candidates!r}"
+            )
+        self.reply_candidates: CandidateChoice | None = reply_candidates
         if isinstance(replan_every, bool) or not isinstance(replan_every, int) or replan_every < 1:
             raise ValueError(f"replan_every: must be an integer >= 1, got {replan_every!r}")
         if (
@@ -577,6 +601,8 @@ class PlannerInTheLoop(gym.Wrapper):
         current = current or self.scene_of_moment()
         self._count += 1
         options = None if self.fixed_mode is None else {"mode": current.mode_of(self.fixed_mode)}
+        if self._candidates() == "solutions":
+            options = {**(options or {}), "candidates": "solutions"}
         request = PlanRequest(
             request_id=f"{self._episode}-{self._count}",
             scene=scene_to_dict(current.scene),
@@ -586,6 +612,12 @@ class PlannerInTheLoop(gym.Wrapper):
         reply = ask(self.planner, request, timeout=self.planner_deadline_s)
         ms = (time.perf_counter_ns() - t0) / NS_PER_MS
         return request, reply, ms, current
+
+    def _candidates(self) -> CandidateChoice:
+        """The requests' ``options.candidates`` (see ``reply_candidates``)."""
+        if self.reply_candidates is not None:
+            return self.reply_candidates
+        return "all" if self.logger is not None or self.fixed_mode is not None else "solutions"
 
     def plan(self) -> tuple[PlanRequest, PlanReply, float, tuple[int, ...]]:
         """Ask the planner about the scene of the moment; returns request, reply, ms, env indices.

@@ -37,7 +37,7 @@ from planner_service.core.local import (
 )
 from planner_service.core.planner import ModeTable
 from planner_service.core.scene import scene_to_dict
-from planner_service.core.wrench_stamping import Selection
+from planner_service.core.wrench_stamping import CandidateChoice, Selection
 from planner_service.service.messages import (
     MAX_PAYLOAD_BYTES,
     ErrorCode,
@@ -310,10 +310,13 @@ class PlannerClient:
         characteristic_length: float | None = None,
         force_magnitude: float | None = None,
         deadline_ms: float | None = None,
+        candidates: CandidateChoice | None = None,
     ) -> Selection:
         """Algorithm 1 on ``scene`` (or WrenchStamping of ``mode``), computed remotely.
 
-        Same parameters and result as :meth:`LocalPlanner.plan`.
+        Same parameters and result as :meth:`LocalPlanner.plan`; ``candidates=
+        "solutions"`` asks for a reply listing only the modes with an HFVC (the result's
+        ``candidates`` are then its :attr:`~Selection.solutions`).
 
         Raises
         ------
@@ -338,6 +341,7 @@ class PlannerClient:
             characteristic_length=characteristic_length,
             force_magnitude=force_magnitude,
             deadline_ms=deadline_ms,
+            candidates=candidates,
         )
         # Only best is built now, the other candidates on first access (as a local result).
         return Selection.from_dict(reply.selection_dict(), lazy=True)
@@ -351,6 +355,7 @@ class PlannerClient:
         characteristic_length: float | None = None,
         force_magnitude: float | None = None,
         deadline_ms: float | None = None,
+        candidates: CandidateChoice | None = None,
     ) -> PlanReply:
         """Like :meth:`plan` but returns the :class:`PlanReply` (with ``compute_ms``)."""
         options = {
@@ -360,6 +365,7 @@ class PlannerClient:
                 ("characteristic_length", characteristic_length),
                 ("force_magnitude", force_magnitude),
                 ("deadline_ms", deadline_ms),
+                ("candidates", candidates),
             )
             if value is not None
         }

@@ -63,7 +63,7 @@ from planner_service.core.scene import (
     NonNegative,
     SceneDoc,
 )
-from planner_service.core.wrench_stamping import STATUSES, LazyCandidates
+from planner_service.core.wrench_stamping import CANDIDATE_CHOICES, STATUSES, LazyCandidates
 
 SCHEMA_PREFIX = "sharedgrasp"
 SCHEMA_KEY = "schema"
@@ -200,6 +200,16 @@ class PlanOptions(Doc, frozen=True):
             float,
             msgspec.Meta(
                 gt=0.0, le=MAX_DEADLINE_MS, description="answer within this time of receipt"
+            ),
+        ]
+        | None
+    ) = None
+    candidates: (
+        Annotated[
+            Literal[CANDIDATE_CHOICES],  # type: ignore[valid-type]
+            msgspec.Meta(
+                description="the reply lists every mode with its status (all, the default) "
+                "or only the modes with an HFVC (solutions: a smaller reply for a control loop)"
             ),
         ]
         | None

@@ -854,7 +854,9 @@ class PlannerServer:
         # the deadline bounds the whole request; the compute limit only the computation
         # (not the wait for a planner process that is being started)
         deadline_end = None if left_ms is None else time.monotonic() + left_ms / 1e3
-        job = (method, request.scene, goal, kwargs)
+        job: tuple[Any, ...] = (method, request.scene, goal, kwargs)
+        if isinstance(request, PlanRequest) and request.option("candidates") is not None:
+            job += (request.option("candidates"),)  # run_job's candidates
         inline = self.config.executor != "process" or self._small(request)
         try:
             outcome = self._execute(job, limit_ms, deadline_end, inline)

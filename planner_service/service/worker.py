@@ -35,6 +35,7 @@ from planner_service.core.errors import InputError
 from planner_service.core.local import LocalPlanner
 from planner_service.core.planner import InfeasibleModeError, PlannerError
 from planner_service.core.scene import scene_from_dict
+from planner_service.core.wrench_stamping import CandidateChoice
 
 NS_PER_MS = 1e6
 PRELOAD_MODULE = "planner_service.service._preload"  # imported once by the forkserver
@@ -70,6 +71,7 @@ def run_job(
     scene: dict[str, Any],
     goal: dict[str, Any] | None,
     kwargs: dict[str, Any],
+    candidates: CandidateChoice = "all",
 ) -> JobResult:
     """Build the scene and run ``planner.<method>`` on it; never raises.
 
@@ -84,6 +86,8 @@ def run_job(
         The request's goal, overriding the scene's.
     kwargs : dict
         ``mode``, ``characteristic_length``, ``force_magnitude`` for ``plan``.
+    candidates : {"all", "solutions"}
+        Which candidates a plan's result lists (``options.candidates``).
 
     Returns
     -------
@@ -104,7 +108,8 @@ def run_job(
         t0 = time.perf_counter_ns()
         result = getattr(planner, method)(built, **kwargs)
         compute_ms = (time.perf_counter_ns() - t0) / NS_PER_MS
-        return ("ok", result.to_dict(), compute_ms)
+        doc = result.to_dict() if candidates == "all" else result.to_dict(candidates)
+        return ("ok", doc, compute_ms)
     except Exception as exc:  # noqa: BLE001
         return _error_result(exc, stage="planner", goal_given=goal is not None)
 
