@@ -22,8 +22,10 @@ Scenes. A task runs on its task file's scene. ``cube-push`` runs on ``cube-palm-
 Ψ picks different modes (the slide llff, Φ_g 0.161 but Φ_c 0.086, against the pivot
 sfff, Ψ 0.107); ``cube-push-offset`` on ``cube-palm-narrow`` (a 3 cm palm 6 mm left of
 the top face's centre, μ_e = 0.3), where the same two modes part (llff Φ_g 0.113,
-Φ_c 0.059; sfff Ψ 0.078, Φ_c 0.143). The planner and the simulation both see that
-scene; every controller runs on it alike.
+Φ_c 0.059; sfff Ψ 0.078, Φ_c 0.143); ``tall-box-push`` on ``tall-box`` (a block
+4.35 cm wide and 8 cm high on cube-palm's table, μ_e = 0.25; llff Φ_g 0.151, Φ_c 0.078;
+sfff Ψ 0.128). The planner and the simulation both see that scene; every controller
+runs on it alike.
 
 Per task and baseline: the success rate with its Wilson 95 % interval
 (:func:`sgenv.trials.wilson_interval`), the mean agreement and the failures by reason
@@ -68,6 +70,7 @@ BASELINE_TASKS = (
     "cube-flip",
     "cube-push",
     "cube-push-offset",
+    "tall-box-push",
 )
 #: Trials per submitted chunk (a trial costs 0.1 s .. a few s for the cube flip).
 CHUNK_SIZE = 2

@@ -743,7 +743,8 @@ def robustness(
 def baselines(
     tasks: list[str] | None = typer.Argument(
         None,
-        help="Tasks (default: pivot-slide finger-pivot step-crawl cube-flip cube-push cube-push-offset).",
+        help="Tasks (default: pivot-slide finger-pivot step-crawl cube-flip cube-push cube-push-offset "
+        "tall-box-push).",
     ),
     n_trials: int = typer.Option(20, "--trials", "-n", help="Trials per task and baseline."),
     seed: int = typer.Option(

@@ -130,11 +130,13 @@ def test_cube_push_on_the_rough_table_separates_phi_g_from_psi():
         assert baseline_planner("planner").plan(scene, goal).best.mode == by_psi
 
 
-# The palm scenes of the two push tasks, written out from their task files' comments
-# (configs/tasks/cube-push*.yaml), not read from the scene files: (mu_e, palm contact xs in H).
+# The palm scenes of the three push tasks, written out from their task files' comments
+# (configs/tasks/{cube-push*,tall-box-push}.yaml), not read from the scene files:
+# (mu_e, palm contact xs in H, the object's height = H's height above the table).
 _PUSH_SCENES = {
-    "cube-push": (0.4, (0.02175, -0.02175)),
-    "cube-push-offset": (0.3, (0.009, -0.021)),
+    "cube-push": (0.4, (0.02175, -0.02175), 0.0435),
+    "cube-push-offset": (0.3, (0.009, -0.021), 0.0435),
+    "tall-box-push": (0.25, (0.02175, -0.02175), 0.08),
 }
 #: Angles below this are one direction (radians; the projections are exact to ~1e-12).
 _SAME_ANGLE = 1e-9
@@ -169,10 +171,10 @@ def test_push_tasks_part_phi_g_and_psi_by_the_oracles(task):
 
     from sgenv.tasks import load_task
 
-    mu_e, xs = _PUSH_SCENES[task]
+    mu_e, xs, height = _PUSH_SCENES[task]
     env = [((0.02175, 0.0), (0.0, 1.0), mu_e), ((-0.02175, 0.0), (0.0, 1.0), mu_e)]
     hand = [((x, 0.0), (0.0, -1.0), 1.2) for x in xs]
-    ref = O.oracle_system(env, hand, (0.0, 0.0435, 0.0), L=0.15)
+    ref = O.oracle_system(env, hand, (0.0, height, 0.0), L=0.15)
     modes = [
         a + b
         for a in O.brute_force_group_modes(*O.group_rows(ref, "env"))
@@ -188,6 +190,7 @@ def test_push_tasks_part_phi_g_and_psi_by_the_oracles(task):
     scene = load_scene(load_task(task).scene)
     assert [c.friction for c in scene.environment] == [mu_e, mu_e]
     assert [c.position[0] for c in scene.hand_contacts] == list(xs)
+    assert scene.hand.position == (0.0, height)
     assert scene.goal is not None and scene.goal.G == ((1.0, 0, 0, 0, 0, 0),)
     goal = Goal(((1.0, 0, 0, 0, 0, 0),), (-0.02,))
     solved = {c.mode: c for c in select(scene, goal).candidates if c.status == "solution"}

@@ -41,6 +41,7 @@ EXPECTED_EXAMPLES = [
     "finger-pivot",
     "finger-slide",
     "step-crawl",
+    "tall-box",
 ]
 
 
