@@ -74,7 +74,6 @@ Without it an episode starts at zero force and a slow force loop (``force_gain``
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 from collections.abc import Callable, Mapping, Sequence
@@ -88,7 +87,7 @@ from gymnasium import spaces
 
 from planner_service.core.errors import SettingsError, check_dataclass
 from planner_service.core.hfvc import ACTION_KEYS, Hfvc
-from planner_service.core.scene import Goal, Scene, load_scene
+from planner_service.core.scene import Goal, Pose, Scene, load_scene
 from sgenv import tasks as _tasks
 from sgenv.control import (
     DEFAULT_CONTROL_PERIOD,
@@ -622,16 +621,17 @@ class SharedGraspEnv(gym.Env):
         """
         if self.state is None:
             raise RuntimeError("call reset() first")
-        now = current_scene(
+        config = self.sim.config
+        # the scene made once, with its goal (not made and then replaced)
+        return current_scene(
             self.initial_scene,
             self.state.object_pose if object_pose is None else object_pose,
             self.state.hand_pose,
-            finger_radius=self.sim.config.finger_radius,
+            finger_radius=config.finger_radius,
             contact_gap=self.contact_gap,
-            palm_width=self.sim.config.palm_width,
+            palm_width=config.palm_width,
+            goal_at=self._goal_of,
         )
-        goal = self._goal_at(now.scene)
-        return dataclasses.replace(now, scene=dataclasses.replace(now.scene, goal=goal))
 
     # ------------------------------------------------------------------ stages
     @property
@@ -645,8 +645,20 @@ class SharedGraspEnv(gym.Env):
         return self.run.index if self.run is not None else 0
 
     def _goal_at(self, scene: Scene) -> Goal:
-        obj = scene.object.pose if scene.object is not None else None
-        return self.stage.goal_at(GoalContext(scene.hand, obj, self.initial_scene))
+        """The stage goal of the moment at ``scene``'s hand and object pose."""
+        return self._goal_of(scene.hand, scene.object.pose if scene.object is not None else None)
+
+    def _goal_of(self, hand: Pose, obj: Pose | None) -> Goal:
+        """The stage goal of the moment at these poses of H and the object (W).
+
+        A stage whose rows do not read the poses has one goal (:meth:`Stage.pose_free_goal`,
+        made once); any other is built at the poses (:meth:`Stage.goal_at`).
+        """
+        stage = self.stage
+        goal = stage.pose_free_goal(self.initial_scene)
+        if goal is not None:
+            return goal
+        return stage.goal_at(GoalContext(hand, obj, self.initial_scene))
 
     def stage_goal(self) -> Goal:
         """The current stage's goal ``G V = b`` at the pose of the moment (G in the current H)."""

@@ -72,15 +72,16 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any, TypeVar
 
 import numpy as np
 
 from planner_service.core.contacts import ContactSystem
 from planner_service.core.modes import MODE_LETTERS
 from planner_service.core.planar import rotation
-from planner_service.core.scene import BoxObject, Contact, Pose, Scene
+from planner_service.core.scene import BoxObject, Contact, Goal, Pose, Scene
 
 __all__ = [
     "CORNER_NAMES",
@@ -281,10 +282,7 @@ def _named_contact(
 
 
 _NEW, _SETATTR = object.__new__, object.__setattr__
-
-
-def _rot(angle: float) -> tuple[float, float]:
-    return math.cos(angle), math.sin(angle)
+_T = TypeVar("_T")
 
 
 @dataclass(frozen=True)
@@ -343,9 +341,14 @@ class ContactModel:
             If the scene has no object or its hand is neither a fingertip (1
             contact) nor a palm (2 contacts).
         """
-        return _model(
-            scene, float(finger_radius), None if palm_width is None else float(palm_width)
-        )
+        global _last_model
+        radius, width = float(finger_radius), None if palm_width is None else float(palm_width)
+        last = _last_model  # the model asked for last: by the scene's identity (no hash of it)
+        if last is not None and last[0] is scene and last[1] == radius and last[2] == width:
+            return last[3]
+        model = _model(scene, radius, width)
+        _last_model = (scene, radius, width, model)  # one tuple, replaced at once
+        return model
 
     # -------------------------------------------------------------- detection
     def detect(
@@ -356,88 +359,92 @@ class ContactModel:
         ox, oy, oa = object_pose[:3]
         hx, hy, ha = hand_pose[:3]
         ox, oy, oa, hx, hy, ha = float(ox), float(oy), float(oa), float(hx), float(hy), float(ha)
-        oc, os_ = math.cos(oa), math.sin(oa)  # _rot
+        oc, os_ = math.cos(oa), math.sin(oa)
         hc, hs = math.cos(ha), math.sin(ha)
-        a, b = self.half_size
+        # (ox + oc * (sx * a) - ...: the same products as oc * sx * a, a sign being exact)
         corners = [
-            (ox + oc * sx * a - os_ * sy * b, oy + os_ * sx * a + oc * sy * b)
-            for sx, sy in _CORNER_SIGNS
+            (ox + oc * ca - os_ * cb, oy + os_ * ca + oc * cb) for ca, cb in self._corner_offsets
         ]
-        env: list[NamedContact] = []
-        for k, (surf, names) in enumerate(zip(self.surfaces, self._feature_names, strict=True)):
-            (qx, qy), (nx, ny) = surf.point, surf.normal
-            if surf.points:
-                points = [
-                    (ox + oc * px - os_ * py, oy + os_ * px + oc * py)
-                    for _, (px, py) in surf.points
-                ]
+        # the table features, already in mode-string order (_environment_features)
+        found: list[NamedContact] = []
+        for name, k, qx, qy, nx, ny, normal, mu, corner, px, py in self._environment_features:
+            if corner >= 0:
+                wx, wy = corners[corner]
             else:
-                points = corners
-            for name, (px, py) in zip(names, points, strict=True):
-                d = (px - qx) * nx + (py - qy) * ny
-                if d <= gap:
-                    env.append(
-                        _named_contact(
-                            name, ENVIRONMENT, "table", (px, py), (nx, ny), surf.friction, d, k
-                        )
-                    )
+                wx, wy = ox + oc * px - os_ * py, oy + os_ * px + oc * py
+            d = (wx - qx) * nx + (wy - qy) * ny
+            if d <= gap:
+                found.append(_named_contact(name, ENVIRONMENT, "table", (wx, wy), normal, mu, d, k))
         hand = (
             self._palm(corners, ox, oy, oc, os_, hx, hy, hc, hs, gap)
             if self.hand_kind == "palm"
             else self._finger(ox, oy, oc, os_, hx, hy, hc, hs, gap)
         )
-        return self._ordered(env) + self._ordered(hand)
+        if len(hand) > 1:
+            order = self._order
+            hand.sort(key=lambda c: order[c.name])
+        found.extend(hand)
+        return tuple(found)
 
     @functools.cached_property
-    def _rank(self) -> dict[str, int]:
-        """Each initial name's place in the mode string (read by every detection)."""
-        return {name: i for i, name in enumerate(self.initial_names)}
+    def _order(self) -> dict[str, int]:
+        """Each name's place in mode-string order: the initial scene's contacts in scene
+        order, then every other name this model can produce by name (module docstring)."""
+        order = {name: i for i, name in enumerate(self.initial_names)}
+        for name in sorted(self.names - set(order)):
+            order[name] = len(order)
+        return order
 
     @functools.cached_property
-    def _feature_names(self) -> tuple[tuple[str, ...], ...]:
-        """Per table surface the names of its features (its points, else the box corners)."""
-        return tuple(
-            tuple(f"{s.name}:box.p{i}" for i, _ in s.points)
-            if s.points
-            else tuple(f"{s.name}:box.{c}" for c in CORNER_NAMES)
-            for s in self.surfaces
-        )
+    def _corner_offsets(self) -> tuple[tuple[float, float], ...]:
+        """The box corners in the box frame, (sx * w / 2, sy * h / 2) counter-clockwise."""
+        a, b = self.half_size
+        return tuple((sx * a, sy * b) for sx, sy in _CORNER_SIGNS)
 
-    def _ordered(self, contacts: list[NamedContact]) -> tuple[NamedContact, ...]:
-        """First the initial scene's contacts in scene order, then the others by name."""
-        if len(contacts) < 2:
-            return tuple(contacts)
-        rank = self._rank
-        first = [c for c in contacts if c.name in rank]
-        if len(first) == len(contacts):  # the usual case: all of them initial contacts
-            first.sort(key=lambda c: rank[c.name])
-            return tuple(first)
-        first.sort(key=lambda c: rank[c.name])
-        rest = sorted((c for c in contacts if c.name not in rank), key=lambda c: c.name)
-        return tuple(first + rest)
+    @functools.cached_property
+    def _environment_features(self) -> tuple[tuple, ...]:
+        """The table features in mode-string order (:attr:`_order`), each as (name, surface
+        index, the surface's point x, y and normal x, y, its normal, its friction, the box
+        corner (-1: a point of the scene file), that point in the box frame (x, y))."""
+        features = []
+        for k, surf in enumerate(self.surfaces):
+            (qx, qy), (nx, ny) = surf.point, surf.normal
+            head = (k, qx, qy, nx, ny, surf.normal, surf.friction)
+            if surf.points:
+                for i, (px, py) in surf.points:
+                    features.append((f"{surf.name}:box.p{i}", *head, -1, px, py))
+            else:
+                for corner, c in enumerate(CORNER_NAMES):
+                    features.append((f"{surf.name}:box.{c}", *head, corner, 0.0, 0.0))
+        order = self._order
+        return tuple(sorted(features, key=lambda f: order[f[0]]))
+
+    @functools.cached_property
+    def _environment_rank(self) -> dict[str, int]:
+        """Each initial environment contact's index in the initial scene (read by every
+        :func:`current_scene`)."""
+        return {name: i for i, name in enumerate(self.initial_names[: self.num_environment])}
 
     def _palm(self, corners, ox, oy, oc, os_, hx, hy, hc, hs, gap) -> list[NamedContact]:
         (e0x, e0y), (e1x, e1y) = self.palm_ends
-        ends = [
-            (hx + hc * e0x - hs * e0y, hy + hs * e0x + hc * e0y),
-            (hx + hc * e1x - hs * e1y, hy + hs * e1x + hc * e1y),
-        ]
+        sx, sy = hx + hc * e0x - hs * e0y, hy + hs * e0x + hc * e0y  # the palm's ends in W
+        tx, ty = hx + hc * e1x - hs * e1y, hy + hs * e1x + hc * e1y
+        ends = ((sx, sy), (tx, ty))
         nhx, nhy = self.hand_normal
         nx, ny = hc * nhx - hs * nhy, hs * nhx + hc * nhy  # palm normal in W
-        ux, uy = ends[1][0] - ends[0][0], ends[1][1] - ends[0][1]
+        normal = (nx, ny)
+        ux, uy = tx - sx, ty - sy
         length = math.hypot(ux, uy)
         ux, uy = ux / length, uy / length
+        beyond = length + EXTENT_TOLERANCE
         mu = self.hand_friction
         on_palm: list[NamedContact] = []  # box corners on the palm's face
         for i, (cx, cy) in enumerate(corners):
-            rx, ry = cx - ends[0][0], cy - ends[0][1]
-            d, s = rx * nx + ry * ny, rx * ux + ry * uy
-            if (
-                -PENETRATION_LIMIT <= d <= gap
-                and -EXTENT_TOLERANCE <= s <= length + EXTENT_TOLERANCE
-            ):
+            rx, ry = cx - sx, cy - sy
+            d = rx * nx + ry * ny
+            if -PENETRATION_LIMIT <= d <= gap and -EXTENT_TOLERANCE <= rx * ux + ry * uy <= beyond:
                 on_palm.append(
-                    _named_contact(_PALM_CORNERS[i], HAND, "palm", (cx, cy), (nx, ny), mu, d)
+                    _named_contact(_PALM_CORNERS[i], HAND, "palm", (cx, cy), normal, mu, d)
                 )
         out = list(on_palm)
         a, b = self.half_size
@@ -457,10 +464,10 @@ class ContactModel:
             f, d = face
             if -PENETRATION_LIMIT <= d <= gap:
                 mx, my = _FACE_OUTWARD[f]
-                normal = (-(oc * mx - os_ * my), -(os_ * mx + oc * my))
+                inward = (-(oc * mx - os_ * my), -(os_ * mx + oc * my))
                 out.append(
                     _named_contact(
-                        f"palm.e{j}:box.{FACE_NAMES[f]}", HAND, "palm", (ex, ey), normal, mu, d
+                        f"palm.e{j}:box.{FACE_NAMES[f]}", HAND, "palm", (ex, ey), inward, mu, d
                     )
                 )
         return out
@@ -523,6 +530,11 @@ def _face_of_point(
 
 def _same_direction(n: tuple[float, float], m: tuple[float, float]) -> bool:
     return abs(n[0] * m[1] - n[1] * m[0]) <= _SAME_NORMAL and n[0] * m[0] + n[1] * m[1] > 0.0
+
+
+#: (scene, finger radius, palm width, model) of the last :meth:`ContactModel.of` (a scene is
+#: immutable: the same object is the same scene; hashing one costs ~1.3 us, a detection ~8).
+_last_model: tuple[Scene, float, float | None, ContactModel] | None = None
 
 
 @functools.lru_cache(maxsize=64)
@@ -720,6 +732,7 @@ def current_scene(
     finger_radius: float,
     contact_gap: float = DEFAULT_CONTACT_GAP,
     palm_width: float | None = None,
+    goal_at: Callable[[Pose, Pose], Goal | None] | None = None,
 ) -> CurrentScene:
     """The scene of the moment (see the module docstring).
 
@@ -735,6 +748,9 @@ def current_scene(
         Distance (m) within which a feature touches the surface it faces.
     palm_width : float or None
         The palm's face length (m, ``SimConfig.palm_width``; see :meth:`ContactModel.of`).
+    goal_at : callable, optional
+        The scene's goal at its hand pose and object pose (:class:`Pose` in W, those of
+        the returned scene), e.g. a task stage's goal of the moment; None: ``initial.goal``.
 
     Raises
     ------
@@ -744,43 +760,79 @@ def current_scene(
     model = ContactModel.of(initial, finger_radius, palm_width)
     box = initial.object
     assert box is not None
-    op = [float(v) for v in np.asarray(object_pose, dtype=float)[:3]]
-    hp = [float(v) for v in np.asarray(hand_pose, dtype=float)[:3]]
+    # plain floats (= [float(v) for v in ...]: tolist gives the same Python floats)
+    op = np.asarray(object_pose, dtype=float)[:3].tolist()
+    hp = np.asarray(hand_pose, dtype=float)[:3].tolist()
     found = model.detect(op, hp, contact_gap)
-    hc, hs = _rot(hp[2])
+    hx, hy = hp[0], hp[1]
+    hc, hs = math.cos(hp[2]), math.sin(hp[2])
+    hand_normal = model.hand_normal
     env: list[Contact] = []
     hand: list[Contact] = []
     for c in found:
         if c.group == ENVIRONMENT:
-            env.append(Contact(c.position, c.normal, c.friction, name=c.name))
+            env.append(_contact(c.position, c.normal, c.friction, c.name))
             continue
-        rx, ry = c.position[0] - hp[0], c.position[1] - hp[1]
+        rx, ry = c.position[0] - hx, c.position[1] - hy
         p_h = (hc * rx + hs * ry, -hs * rx + hc * ry)
         if c.name.startswith("palm:"):
-            n_h = model.hand_normal  # the palm's own normal, exactly
+            n_h = hand_normal  # the palm's own normal, exactly
         else:
             n_h = (hc * c.normal[0] + hs * c.normal[1], -hs * c.normal[0] + hc * c.normal[1])
             norm = math.hypot(*n_h)
             n_h = (n_h[0] / norm, n_h[1] / norm)
-        hand.append(Contact(p_h, n_h, c.friction, name=c.name))
-    rank = {name: i for i, name in enumerate(model.initial_names[: model.num_environment])}
-    scene = Scene(
-        name=initial.name,
-        hand=Pose((hp[0], hp[1]), hp[2]),
-        environment=tuple(env),
-        hand_contacts=tuple(hand),
-        goal=initial.goal,
-        object=BoxObject(box.size, box.mass, Pose((op[0], op[1]), op[2]), box.shape),
-        characteristic_length=initial.characteristic_length,
-        force_magnitude=initial.force_magnitude,
+        hand.append(_contact(p_h, n_h, c.friction, c.name))
+    hand_frame = _made(Pose, {"position": (hx, hy), "angle": hp[2]})
+    object_frame = _made(Pose, {"position": (op[0], op[1]), "angle": op[2]})
+    rank = model._environment_rank
+    environment = tuple(env)
+    obj = {"size": box.size, "mass": box.mass, "pose": object_frame, "shape": box.shape}
+    scene = _made(
+        Scene,
+        {
+            "name": initial.name,
+            "hand": hand_frame,
+            "environment": environment,
+            "hand_contacts": tuple(hand),
+            "goal": initial.goal if goal_at is None else goal_at(hand_frame, object_frame),
+            "object": _made(BoxObject, obj),
+            "characteristic_length": initial.characteristic_length,
+            "force_magnitude": initial.force_magnitude,
+        },
     )
-    return CurrentScene(
-        scene,
-        tuple(c.name for c in found),
-        model.initial_names,
-        found,
-        tuple(rank[c.name] for c in env if c.name in rank),
+    return _made(
+        CurrentScene,
+        {
+            "scene": scene,
+            "names": tuple(c.name for c in found),
+            "initial_names": model.initial_names,
+            "contacts": found,
+            "environment_indices": tuple(rank[c.name] for c in environment if c.name in rank),
+        },
     )
+
+
+def _made(cls: type[_T], fields: dict[str, Any]) -> _T:
+    """``cls(**fields)`` of a frozen dataclass without ``__post_init__``, made as ``copy.copy``
+    makes one: its ``__dict__`` at once (``fields`` in field order), not field by field
+    through ``object.__setattr__``. The same instance (tests/test_period_fast_paths.py): the
+    scene of the moment is made of a dozen of them every control period."""
+    obj = _NEW(cls)
+    _SETATTR(obj, "__dict__", fields)
+    return obj
+
+
+def _contact(
+    position: tuple[float, float], normal: tuple[float, float], friction: float, name: str
+) -> Contact:
+    """``Contact(position, normal, friction, name=name)``, made as :func:`_made` makes one."""
+    obj = _NEW(Contact)
+    _SETATTR(
+        obj,
+        "__dict__",
+        {"position": position, "normal": normal, "friction": friction, "name": name},
+    )
+    return obj
 
 
 def expand_mode(mode: str, environment_indices: tuple[int, ...], num_environment: int) -> str:
@@ -812,7 +864,15 @@ def modes_agree(planned: Mapping[str, str], realized: Mapping[str, str]) -> bool
     contact that left its surface realized ``s``; a contact the plan did not know of
     agrees only while it carries no force.
     """
-    return all(planned.get(n, "s") == realized.get(n, "s") for n in set(planned) | set(realized))
+    # = all(planned.get(n, "s") == realized.get(n, "s") for n in set(planned) | set(realized)),
+    # without the sets (twice per control period)
+    for name, letter in planned.items():
+        if realized.get(name, "s") != letter:
+            return False
+    for name, letter in realized.items():
+        if letter != "s" and name not in planned:
+            return False
+    return True
 
 
 def parse_mode_argument(text: str, model: ContactModel, *, field: str = "--mode") -> dict[str, str]:

@@ -122,7 +122,7 @@ from __future__ import annotations
 import functools
 import math
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib.resources import files
 from pathlib import Path
@@ -544,6 +544,42 @@ def _hand_still(doc: RowDoc, ctx: GoalContext) -> tuple[np.ndarray, np.ndarray]:
 
 RowBuilder = Callable[[RowDoc, GoalContext], tuple[np.ndarray, np.ndarray]]
 
+
+def pose_free_row(doc: RowDoc) -> bool:
+    """Whether a goal row's builder reads neither the hand's nor the object's pose.
+
+    Rates of rotation and ``hand_still`` never do; a velocity row or an explicit row
+    does unless it is given in the hand frame -- and a velocity row's point is then a
+    hand contact or a point in H, not an environment contact (turned into H at the
+    hand's pose); ``object_still`` (the adjoint of the hand pose) always does.
+    """
+    template = doc.template
+    if template in ("object_rotation", "hand_rotation", "hand_still"):
+        return True
+    if template in ("object_velocity", "hand_velocity"):
+        point = doc.point
+        return doc.frame != "world" and not (
+            isinstance(point, str) and point.startswith("environment")
+        )
+    if template == "row":
+        return doc.frame != "world"
+    return False
+
+
+def _read_only(part: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """A row builder's (G rows, b), write-protected: kept and reused by :meth:`Stage.goal_at`."""
+    for a in part:
+        a.flags.writeable = False
+    return part
+
+
+def _goal_of_parts(parts: Sequence[tuple[np.ndarray, np.ndarray]]) -> Goal:
+    """The :class:`Goal` of the rows' (G rows, b), stacked in order."""
+    G = np.vstack([g for g, _ in parts])
+    b = np.concatenate([v for _, v in parts])
+    return Goal(G=tuple(tuple(float(x) for x in row) for row in G), b=tuple(float(x) for x in b))
+
+
 #: Row template key -> builder of its rows (in the current H) and right-hand sides.
 ROW_BUILDERS: dict[str, RowBuilder] = {
     "object_rotation": lambda d, ctx: _selector(2, float(d.object_rotation)),  # type: ignore[arg-type]
@@ -639,13 +675,48 @@ class Stage:
         return sum(r.num_rows for r in self.rows)
 
     def goal_at(self, ctx: GoalContext) -> Goal:
-        """The stage's goal ``G V = b`` at the poses of ``ctx`` (G in the current H)."""
-        parts = [ROW_BUILDERS[r.template](r, ctx) for r in self.rows]
-        G = np.vstack([g for g, _ in parts])
-        b = np.concatenate([v for _, v in parts])
-        return Goal(
-            G=tuple(tuple(float(x) for x in row) for row in G), b=tuple(float(x) for x in b)
+        """The stage's goal ``G V = b`` at the poses of ``ctx`` (G in the current H).
+
+        The rows that do not depend on the poses (:func:`pose_free_row`) are built once
+        per scene (``ctx.scene``) and reused, as is the whole goal when none of them
+        does (:meth:`pose_free_goal`): the same values as building every row anew.
+        """
+        parts, goal = self._pose_free_parts(ctx.scene)
+        if goal is not None:
+            return goal
+        return _goal_of_parts(
+            [
+                part if part is not None else ROW_BUILDERS[r.template](r, ctx)
+                for r, part in zip(self.rows, parts, strict=True)
+            ]
         )
+
+    def pose_free_goal(self, scene: Scene) -> Goal | None:
+        """The stage's goal on ``scene`` when none of its rows depends on the poses, else None.
+
+        Built once per scene (the last one asked about) and then the same :class:`Goal`:
+        a stage of such rows (every bundled one but cube-flip's second) has the same
+        goal at every moment.
+        """
+        return self._pose_free_parts(scene)[1]
+
+    def _pose_free_parts(
+        self, scene: Scene
+    ) -> tuple[tuple[tuple[np.ndarray, np.ndarray] | None, ...], Goal | None]:
+        """Per row its (G rows, b) if pose-free (read-only arrays), else None; and the goal
+        if every row is. Remembered for the last scene (by identity: scenes are immutable)."""
+        memo = self.__dict__.get("_pose_free_memo")
+        if memo is not None and memo[0] is scene:
+            return memo[1], memo[2]
+        ctx = GoalContext(scene.hand, None if scene.object is None else scene.object.pose, scene)
+        parts = tuple(
+            _read_only(ROW_BUILDERS[r.template](r, ctx)) if pose_free_row(r) else None
+            for r in self.rows
+        )
+        goal = None if any(p is None for p in parts) else _goal_of_parts(parts)  # type: ignore[arg-type]
+        # one tuple replaced at once (a frozen dataclass: not through __setattr__)
+        self.__dict__["_pose_free_memo"] = (scene, parts, goal)
+        return parts, goal
 
     def duration_s(self, control_period: float) -> float:
         """The stage's time budget (s): ``duration``, or ``steps`` x ``step_duration``."""

@@ -11,6 +11,7 @@ Values are compared bit for bit (floats by ``float.hex``, arrays by dtype, shape
 from __future__ import annotations
 
 import dataclasses
+import math
 import pickle
 
 import gymnasium
@@ -19,11 +20,20 @@ import pytest
 from gymnasium.utils import seeding
 
 from planner_service.core.hfvc import Hfvc
-from planner_service.core.scene import load_scene
+from planner_service.core.scene import (
+    BoxObject,
+    Contact,
+    Goal,
+    Pose,
+    Scene,
+    load_scene,
+    scene_from_dict,
+    scene_to_dict,
+)
 from sgenv import env as env_module
 from sgenv import geometry, sim, tasks
 from sgenv.env import MODE_CODES, SharedGraspEnv, parse_action
-from sgenv.geometry import ContactModel, NamedContact
+from sgenv.geometry import ContactModel, CurrentScene, NamedContact
 from sgenv.sim import ContactState, SharedGraspSim, SimConfig, SimState
 from sgenv.tasks import TaskStatus
 
@@ -317,3 +327,257 @@ def test_np_random_is_gymnasiums_generator_of_the_reset_seed():
         with pytest.raises(gymnasium.error.Error, match="Seed must be"):
             env.reset(seed=bad)
     env.close()
+
+
+# ------------------------------------------------------ the scene of the moment
+
+
+def _poses_about(sc, rng, n):
+    """``n`` (object, hand) poses about the scene's: turned, lifted and shifted."""
+    obj = np.array([*sc.object.pose.position, sc.object.pose.angle])
+    hand = np.array([*sc.hand.position, sc.hand.angle])
+    for k in range(n):  # alternately near the scene's contacts and far turned
+        scale = 0.2 if k % 2 else 1.0
+        yield (
+            obj + rng.normal(0.0, [0.003 * scale, 0.001 * scale, 0.3 * scale / 3]),
+            hand + rng.normal(0.0, [0.003 * scale, 0.001 * scale, 0.2 * scale / 2]),
+        )
+
+
+@pytest.mark.parametrize(
+    "scene, palm_width",
+    [("cube-palm", None), ("cube-palm", 0.2), ("finger-pivot", None), ("step-crawl", None)],
+)
+def test_scene_of_the_moment_is_made_of_the_constructors_instances(scene, palm_width):
+    """Every object of current_scene (made by its __dict__) is its constructor's, with the
+    contacts turned into H as numpy turns them, and the goal of ``goal_at`` at its own poses."""
+    for cls in (Scene, Contact, Pose, BoxObject, CurrentScene):
+        assert not hasattr(cls, "__post_init__")  # a constructor would run it
+    sc = load_scene(scene)
+    model = ContactModel.of(sc, 0.005, palm_width)
+    rng = np.random.default_rng(3)
+    seen: set[tuple[str, ...]] = set()
+    asked: list[tuple[Pose, Pose]] = []
+    other = Goal(G=((0.0, 0.0, 1.0, 0.0, 0.0, 0.0),), b=(0.25,))
+
+    def goal_at(hand, obj):
+        asked.append((hand, obj))
+        return other
+
+    for o, h in _poses_about(sc, rng, 60):
+        plain = geometry.current_scene(sc, o, h, finger_radius=0.005, palm_width=palm_width)
+        now = geometry.current_scene(
+            sc, o, h, finger_radius=0.005, palm_width=palm_width, goal_at=goal_at
+        )
+        s = now.scene
+        for x in (now, s, s.hand, s.object, s.object.pose, *s.environment, *s.hand_contacts):
+            _same_instance(x, _rebuilt(x))
+        # the poses as given, the box of the scene file at the object's pose
+        assert _bits(s.hand) == _bits(Pose((float(h[0]), float(h[1])), float(h[2])))
+        assert _bits(s.object) == _bits(
+            BoxObject(sc.object.size, sc.object.mass, Pose((float(o[0]), float(o[1])), float(o[2])))
+        )
+        assert (s.name, s.characteristic_length, s.force_magnitude) == (
+            sc.name,
+            sc.characteristic_length,
+            sc.force_magnitude,
+        )
+        # goal: the initial scene's without goal_at, else goal_at's at the scene's own poses
+        assert plain.scene.goal is sc.goal and s.goal is other
+        assert asked[-1][0] is s.hand and asked[-1][1] is s.object.pose
+        assert _bits(plain) == _bits(
+            dataclasses.replace(now, scene=dataclasses.replace(s, goal=sc.goal))
+        )
+        # the contacts: the detection's, environment in W, hand in the current H
+        found = model.detect(o, h, geometry.DEFAULT_CONTACT_GAP)
+        assert now.contacts == found and now.names == tuple(c.name for c in found)
+        assert now.initial_names == model.initial_names
+        env = [c for c in found if c.group == "environment"]
+        hands = [c for c in found if c.group == "hand"]
+        assert [(c.position, c.normal, c.friction, c.name) for c in s.environment] == [
+            (c.position, c.normal, c.friction, c.name) for c in env
+        ]
+        r = np.array([[math.cos(h[2]), -math.sin(h[2])], [math.sin(h[2]), math.cos(h[2])]])
+        assert len(s.hand_contacts) == len(hands)
+        for c, named in zip(s.hand_contacts, hands, strict=True):
+            assert c.name == named.name and c.friction == named.friction
+            np.testing.assert_allclose(
+                c.position, r.T @ (np.array(named.position) - h[:2]), atol=1e-15
+            )
+            np.testing.assert_allclose(c.normal, r.T @ np.array(named.normal), atol=1e-15)
+            assert math.isclose(math.hypot(*c.normal), 1.0, rel_tol=1e-15)
+            if named.name.startswith("palm:"):
+                assert c.normal == model.hand_normal
+        initial_env = list(model.initial_names[: model.num_environment])
+        assert now.environment_indices == tuple(
+            initial_env.index(c.name) for c in env if c.name in initial_env
+        )
+        seen.add(now.names)
+    assert len(seen) >= 5  # contacts made and broken (of the initial scene's and others)
+
+
+def test_contact_model_of_a_scene_is_the_cached_model_of_its_parameters():
+    """The last model is remembered by the scene's identity: asking for another scene,
+    radius or palm width (and back) gives that one's model, as the per-value cache does."""
+    a, b = load_scene("cube-palm"), load_scene("finger-pivot")
+    a_copy = dataclasses.replace(a)  # equal, not the same object
+    assert a_copy == a and a_copy is not a
+    cases = [
+        (a, 0.005, None),
+        (a, 0.005, 0.2),
+        (b, 0.005, None),
+        (b, 0.01, None),
+        (a_copy, 0.005, None),
+    ]
+    for scene, radius, width in cases + cases[::-1] + cases:
+        model = ContactModel.of(scene, radius, width)
+        assert model is ContactModel.of(scene, radius, width)  # asked again: the same
+        assert model is geometry._model(scene, float(radius), width)
+        assert model.scene_name == scene.name and model.finger_radius == radius
+    # palm width only changes a palm's ends (0.2 m about the contacts' midpoint)
+    ends = ContactModel.of(a, 0.005, 0.2).palm_ends
+    assert math.isclose(math.dist(*ends), 0.2, rel_tol=1e-12)
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_env_scene_of_the_moment_has_the_stage_goal(engine):
+    """SharedGraspEnv.current_scene = geometry.current_scene with the stage goal built at its
+    poses; pivot-slide's goal by hand: the bottom face's centre (0, -0.0435) in H along x_H at
+    -0.1 m/s, [1, 0, p_x d_y - p_y d_x] = [1, 0, 0.0435], and the rotation rate 0.5 rad/s."""
+    env = SharedGraspEnv("cube-palm", "pivot-slide", sim_config=SimConfig(engine=engine))
+    env.reset(seed=0)
+    by_hand = Goal(
+        G=((1.0, 0.0, 0.0435, 0.0, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0, 0.0, 0.0)), b=(-0.1, 0.5)
+    )
+    # push down on the palm's normal, turn and slide: the corners of the moment change
+    action = Hfvc.from_scaled(np.eye(3), 1, np.array([-0.05, 0.5]), np.array([15.0]), L).to_action()
+    for k in range(12):
+        now = env.current_scene()
+        cfg = env.sim.config
+        plain = geometry.current_scene(
+            env.initial_scene,
+            env.state.object_pose,
+            env.state.hand_pose,
+            finger_radius=cfg.finger_radius,
+            contact_gap=env.contact_gap,
+            palm_width=cfg.palm_width,
+        )
+        assert _bits(now) == _bits(
+            dataclasses.replace(plain, scene=dataclasses.replace(plain.scene, goal=by_hand))
+        )
+        estimate = env.state.object_pose + np.array([1e-4, -2e-4, 0.01 * k])
+        moved = env.current_scene(estimate)
+        assert moved.scene.object.pose == Pose(
+            (float(estimate[0]), float(estimate[1])), float(estimate[2])
+        )
+        assert moved.scene.goal == by_hand
+        if any(env.step(action)[2:4]):
+            break
+    assert k >= 5  # periods at different poses
+    env.close()
+
+
+def _scene_with(name: str):
+    """Bundled scenes and two variants: cube-palm with a wall at the box's left face (a
+    second table surface, through corner c3), finger-slide on two points off its corners."""
+    if name == "cube-palm-wall":
+        data = scene_to_dict(load_scene("cube-palm"))
+        wall = {"position": [-0.02175, 0.0435], "normal": [1.0, 0.0], "friction": 0.3}
+        data["contacts"]["environment"].append(wall)
+        return scene_from_dict(data, source="test")
+    if name == "finger-points":
+        data = scene_to_dict(load_scene("finger-slide"))
+        data["contacts"]["environment"][0]["position"] = [0.02, 0.0]
+        data["contacts"]["environment"][1]["position"] = [-0.02, 0.0]
+        return scene_from_dict(data, source="test")
+    return load_scene(name)
+
+
+def _turn(a: float) -> np.ndarray:
+    return np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+
+
+@pytest.mark.parametrize("name", ["cube-palm", "cube-palm-wall", "finger-points", "finger-pivot"])
+def test_detection_is_the_geometry_feature_by_feature(name):
+    """Brute force with numpy: every table feature (box corner, or the scene file's point, in
+    W) within the gap of its surface's line, and every box corner on the palm's face (signed
+    distance along the palm normal, extent along the palm), are the contacts detected."""
+    sc = _scene_with(name)
+    model = ContactModel.of(sc, 0.005, None)
+    w, h_ = sc.object.size
+    signs = {"c0": (-1, -1), "c1": (1, -1), "c2": (1, 1), "c3": (-1, 1)}  # the docstring's
+    rng = np.random.default_rng(8)
+    surfaces_seen, made = set(), 0
+    for o, h in _poses_about(sc, rng, 80):
+        for gap in (geometry.DEFAULT_CONTACT_GAP, geometry.MEASURE_GAP):
+            found = model.detect(o, h, gap)
+            env = [c for c in found if c.group == "environment"]
+            expected = {}
+            for k, surf in enumerate(model.surfaces):
+                if surf.points:
+                    feats = [(f"{surf.name}:box.p{i}", np.array(p)) for i, p in surf.points]
+                else:
+                    feats = [
+                        (f"{surf.name}:box.{c}", np.array([sx * w / 2, sy * h_ / 2]))
+                        for c, (sx, sy) in signs.items()
+                    ]
+                for feature, local in feats:
+                    p = _turn(o[2]) @ local + o[:2]
+                    d = (p - np.array(surf.point)) @ np.array(surf.normal)
+                    assert abs(d - gap) > 1e-12  # no pose on the boundary, where round-off decides
+                    if d <= gap:
+                        expected[feature] = (p, d, k, surf)
+            assert {c.name for c in env} == set(expected)
+            for c in env:
+                p, d, k, surf = expected[c.name]
+                np.testing.assert_allclose(c.position, p, atol=1e-15)
+                assert math.isclose(c.distance, d, rel_tol=0.0, abs_tol=1e-15)
+                assert (c.normal, c.friction, c.surface, c.body) == (
+                    surf.normal,
+                    surf.friction,
+                    k,
+                    "table",
+                )
+                surfaces_seen.add(k)
+            assert [c.name for c in env] == _documented_order(model, env)
+            if model.hand_kind == "palm":
+                turn = _turn(h[2])
+                e0, e1 = (turn @ np.array(e) + h[:2] for e in model.palm_ends)
+                n = turn @ np.array(model.hand_normal)
+                along = (e1 - e0) / np.linalg.norm(e1 - e0)
+                on_palm = set()
+                for c, (sx, sy) in signs.items():
+                    r = _turn(o[2]) @ np.array([sx * w / 2, sy * h_ / 2]) + o[:2] - e0
+                    if -geometry.PENETRATION_LIMIT <= r @ n <= gap and (
+                        -geometry.EXTENT_TOLERANCE
+                        <= r @ along
+                        <= np.linalg.norm(e1 - e0) + geometry.EXTENT_TOLERANCE
+                    ):
+                        on_palm.add(f"palm:box.{c}")
+                assert {c.name for c in found if c.name.startswith("palm:")} == on_palm
+            made += len(found)
+    assert surfaces_seen == set(range(len(model.surfaces))) and made > 0
+
+
+def test_modes_agree_is_the_comparison_over_every_named_contact():
+    """modes_agree against its definition: over the union of the names, a missing one ``s``."""
+    rng = np.random.default_rng(2)
+    names = [f"n{i}" for i in range(6)]
+    outcomes = set()
+    for _ in range(3000):
+        planned, realized = (
+            {
+                n: str(rng.choice(list("sflr"), p=[0.4, 0.4, 0.1, 0.1]))
+                for n in names
+                if rng.random() < 0.6
+            }
+            for _ in range(2)
+        )
+        union = set(planned) | set(realized)
+        expected = all(planned.get(n, "s") == realized.get(n, "s") for n in union)
+        assert geometry.modes_agree(planned, realized) is expected
+        outcomes.add(expected)
+    assert outcomes == {True, False}
+    assert geometry.modes_agree({"a": "f", "b": "s"}, {"a": "f", "c": "s"})  # absent = s
+    assert not geometry.modes_agree({"a": "f"}, {"a": "f", "c": "l"})
+    assert not geometry.modes_agree({"a": "f", "b": "f"}, {"a": "f"})

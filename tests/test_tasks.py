@@ -7,6 +7,7 @@ the force loop's authority at ``force_gain`` 1e-4 (docs in sgenv/control.py).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -16,19 +17,21 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from planner_service.core.scene import Pose, load_scene, scene_from_dict, scene_to_dict
+from planner_service.core.scene import Contact, Pose, load_scene, scene_from_dict, scene_to_dict
 from sgenv.cli import app
 from sgenv.control import ControlGains
 from sgenv.env import SharedGraspEnv
 from sgenv.loop import open_planner, run_episode
 from sgenv.tasks import (
     DROP_PENALTY,
+    ROW_BUILDERS,
     SUCCESS_BONUS,
     GoalContext,
     TaskError,
     TaskRun,
     default_task,
     load_task,
+    pose_free_row,
     task_from_dict,
     task_names,
 )
@@ -635,3 +638,94 @@ def test_cli_bad_task_file_exits_2_and_writes_nothing(tmp_path):
     )
     assert res.exit_code == 2 and "stages[0].goal[0].point" in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
+
+
+# ------------------------------------------------- goal rows reused across poses
+ROW_VARIANTS = [
+    {"object_rotation": 0.5},
+    {"hand_rotation": -0.2},
+    {"hand_still": True},
+    {"object_still": True},
+    {"object_velocity": -0.1, "direction": [1, 0], "point": [0, -0.0435], "frame": "hand"},
+    {"object_velocity": -0.1, "direction": [1, 1], "point": [0.01, -0.02], "frame": "world"},
+    {"object_velocity": 0.1, "direction": [1, 0]},
+    {"object_velocity": 0.1, "direction": [0, 1], "frame": "world"},
+    {"hand_velocity": 0.2, "direction": [0, 2], "point": "hand[1]"},
+    {"hand_velocity": 0.2, "direction": [3, 4], "point": "environment[0]"},
+    {"hand_velocity": -0.3, "direction": [3, 4], "point": "hand[0]", "frame": "world"},
+    {"row": [0.5, 0, 0.1, 0, 1, 0], "b": 0.1},
+    {"row": [0, 0, 0, 1, 0, 0.2], "b": -0.1, "frame": "world"},
+]
+
+
+def _contexts(scene, rng, n):
+    """Contexts at random hand and object poses (H turned by up to ~1 rad) on ``scene``."""
+    for _ in range(n):
+        h, o = rng.normal(0.0, [0.05, 0.05, 1.0]), rng.normal(0.0, [0.05, 0.05, 1.0])
+        yield GoalContext(
+            Pose((float(h[0]), float(h[1])), float(h[2])),
+            Pose((float(o[0]), float(o[1])), float(o[2])),
+            scene,
+        )
+
+
+def _built_anew(stage, ctx):
+    """The reference goal: every row by its template's builder at ``ctx``, stacked, as bits."""
+    parts = [ROW_BUILDERS[r.template](r, ctx) for r in stage.rows]
+    G, b = np.vstack([g for g, _ in parts]), np.concatenate([v for _, v in parts])
+    return [[x.hex() for x in map(float, row)] for row in G], [x.hex() for x in map(float, b)]
+
+
+def _bits(goal):
+    return [[x.hex() for x in row] for row in goal.G], [x.hex() for x in goal.b]
+
+
+def test_a_pose_free_row_is_one_whose_rows_do_not_change_with_the_poses():
+    """pose_free_row against brute force: the row's builder at many random poses."""
+    scene = load_scene("cube-palm")
+    rng = np.random.default_rng(4)
+    free = 0
+    for variant in ROW_VARIANTS:
+        row = _task([{"goal": [variant], "duration": 1}]).stages[0].rows[0]
+        built = {
+            (g.tobytes(), b.tobytes())
+            for g, b in (ROW_BUILDERS[row.template](row, ctx) for ctx in _contexts(scene, rng, 20))
+        }
+        assert pose_free_row(row) == (len(built) == 1), variant
+        free += len(built) == 1
+    assert 0 < free < len(ROW_VARIANTS)
+
+
+def test_goals_with_rows_reused_are_the_goals_built_anew():
+    """Stage.goal_at (pose-free rows built once per scene) = every row built at the poses,
+    bit for bit, over mixed stages, random poses and two scenes asked about in turn (hand[1]
+    differs between them); pose_free_goal is that goal exactly when every row is pose-free."""
+    a = load_scene("cube-palm")
+    b = dataclasses.replace(
+        a,
+        hand_contacts=(
+            Contact((0.01, 0.0), (0.0, -1.0), 1.2),
+            Contact((-0.015, 0.0), (0.0, -1.0), 1.2),
+        ),
+    )
+    rng = np.random.default_rng(5)
+    stages = [[v] for v in ROW_VARIANTS]
+    stages += [
+        [ROW_VARIANTS[i], ROW_VARIANTS[j]] for i, j in rng.integers(0, len(ROW_VARIANTS), (25, 2))
+    ]
+    stages += [[ROW_VARIANTS[0], ROW_VARIANTS[4], ROW_VARIANTS[8], ROW_VARIANTS[11]]]
+    pose_free_stages = 0
+    for rows in stages:
+        stage = _task([{"goal": rows, "duration": 1}]).stages[0]
+        every_row_free = all(pose_free_row(r) for r in stage.rows)
+        pose_free_stages += every_row_free
+        for ctx in _contexts(a, rng, 3):
+            for scene in (a, b, a):
+                ctx_s = GoalContext(ctx.hand, ctx.object, scene)
+                goal = stage.goal_at(ctx_s)
+                assert _bits(goal) == _built_anew(stage, ctx_s), rows
+                fixed = stage.pose_free_goal(scene)
+                assert (fixed is not None) == every_row_free
+                if fixed is not None:
+                    assert _bits(fixed) == _bits(goal)
+    assert 0 < pose_free_stages < len(stages)
