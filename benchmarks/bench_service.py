@@ -26,10 +26,11 @@ then 1 and 2 ``planner-service serve`` processes joined to it as Zenoh clients, 
 (``--client-processes``: each in its own process, so the clients' Python does not
 share one GIL). Each server count is measured ``--pool-repeats`` times, alternating;
 medians and their ratio are printed; ``--candidates solutions`` asks for the short
-replies a control loop asks for (only the modes with an HFVC)::
+replies a control loop asks for (only the modes with an HFVC), ``--replan`` a new hand
+pose per request (as a control loop's replans: no planner cache hit)::
 
     python benchmarks/bench_service.py --pool [--clients 4] [--client-processes]
-        [--candidates all|solutions]
+        [--candidates all|solutions] [--replan]
 """
 
 from __future__ import annotations
@@ -59,6 +60,9 @@ from planner_service.service.server import PlannerServer, ServiceConfig
 from planner_service.service.transport import zenoh_config
 
 SCENE = "cube-palm"
+# --replan: the hand moves by up to this along x from request to request (m): a new
+# geometry each time (the planner's caches keep exact bytes), the same contacts and modes
+REPLAN_SHIFT_M = 5e-4
 KEY = "bench/planner"
 THREAD_COUNTS = (1, 2, 4)
 START_TIMEOUT_S = 120.0
@@ -142,11 +146,27 @@ def _pool_client(
     mode: str,
     servers: int,
     candidates: str = "all",
+    replan: bool = False,
 ) -> None:
-    """One closed-loop pool client: plan until ``duration`` s after the barrier; put the count."""
+    """One closed-loop pool client: plan until ``duration`` s after the barrier; put the
+    count. ``replan``: each request moves the hand by a random amount within
+    ``REPLAN_SHIFT_M`` along x, a geometry no planner has seen (a control loop's replans)."""
+    import dataclasses
+    import random
+
+    from planner_service.core.scene import Pose
     from planner_service.service.pool import PlannerPool
 
     scene = load_scene(scene_name)
+    rng = random.Random()  # seeded from the OS: no two clients send the same scene
+    (hx, hy), angle = scene.hand.position, scene.hand.angle
+
+    def next_scene():  # noqa: ANN202
+        if not replan:
+            return scene
+        dx = rng.uniform(-REPLAN_SHIFT_M, REPLAN_SHIFT_M)
+        return dataclasses.replace(scene, hand=Pose((hx + dx, hy), angle))
+
     count, resent = -1, 0
     try:
         with PlannerPool(
@@ -158,13 +178,13 @@ def _pool_client(
         ) as client:
             client.wait_for_servers(servers, START_TIMEOUT_S)
             for _ in range(POOL_WARM_UP_REQUESTS):
-                client.plan(scene, candidates=candidates)  # type: ignore[arg-type]
+                client.plan(next_scene(), candidates=candidates)  # type: ignore[arg-type]
             barrier.wait()
             before = client.stats().resent
             end = time.perf_counter() + duration
             n = 0
             while time.perf_counter() < end:
-                client.plan(scene, candidates=candidates)  # type: ignore[arg-type]
+                client.plan(next_scene(), candidates=candidates)  # type: ignore[arg-type]
                 n += 1
             count, resent = n, client.stats().resent - before
     finally:
@@ -189,6 +209,7 @@ def pool_throughput(
     watch: dict[str, list[int]],
     mode: str,
     candidates: str = "all",
+    replan: bool = False,
 ) -> tuple[float, dict[str, float]]:
     """Requests/s of ``clients`` closed-loop pool clients (threads or processes) over
     ``duration`` s, and the CPU seconds per request of each role (pids in ``watch``)."""
@@ -203,7 +224,7 @@ def pool_throughput(
         workers: list[Any] = [
             ctx.Process(
                 target=_pool_client,
-                args=(endpoint, SCENE, duration, barrier, out, mode, n, candidates),
+                args=(endpoint, SCENE, duration, barrier, out, mode, n, candidates, replan),
             )
             for _ in range(clients)
         ]
@@ -213,7 +234,7 @@ def pool_throughput(
         workers = [
             threading.Thread(
                 target=_pool_client,
-                args=(endpoint, SCENE, duration, barrier, out, mode, n, candidates),
+                args=(endpoint, SCENE, duration, barrier, out, mode, n, candidates, replan),
             )
             for _ in range(clients)
         ]
@@ -311,6 +332,7 @@ def run_pool(args: argparse.Namespace) -> None:
                     watch,
                     client_mode,
                     args.candidates,
+                    args.replan,
                 )
                 results[n].append(rate)
                 cpu[n].append(per_request)
@@ -322,6 +344,7 @@ def run_pool(args: argparse.Namespace) -> None:
             f"({args.workers} {args.executor} workers each), {args.clients} client {kind}, "
             f"{args.pool_repeats} x {args.duration:g} s per count, replies listing "
             f"{args.candidates} candidates (options.candidates)"
+            + (", every request a new hand pose (--replan)" if args.replan else "")
         )
         print(f"{'median':>12s}  quantity")
         for n in POOL_SERVER_COUNTS:
@@ -380,6 +403,11 @@ def main() -> None:
         choices=("all", "solutions"),
         default="all",
         help="--pool: the requests' options.candidates (solutions: the replies of a control loop)",
+    )
+    parser.add_argument(
+        "--replan",
+        action="store_true",
+        help="--pool: every request a hand pose not seen before (no planner cache hits)",
     )
     parser.add_argument(
         "--topology",
