@@ -20,7 +20,6 @@ with a ``ValueError`` before anything is allocated.
 
 from __future__ import annotations
 
-import contextlib
 import math
 from collections import OrderedDict
 from collections.abc import Callable
@@ -54,6 +53,7 @@ from planner_service.core.cones import (
     cone_from_generators,
 )
 from planner_service.core.contacts import ContactSystem
+from planner_service.core.lru import remember, touch
 from planner_service.core.scene import MAX_CONTACTS_PER_GROUP
 
 # The enumeration below visits all 2^k sets of active contacts of a group and keeps
@@ -614,15 +614,9 @@ class GroupModes:
         """:meth:`cached` of rows already checked and contiguous float64 (k, 3), (k, 2, 3)."""
         key = (n.shape[0], n.tobytes(), t.tobytes(), e.tobytes())
         group = _GROUP_CACHE.get(key)
-        # Single calls on the OrderedDict (atomic under the GIL): planner threads share it.
-        if group is None:
-            group = _GROUP_CACHE[key] = cls._build(n, t, e)
-            while len(_GROUP_CACHE) > GROUP_CACHE_SIZE:
-                with contextlib.suppress(KeyError):  # another thread dropped it first
-                    _GROUP_CACHE.popitem(last=False)
-        else:
-            with contextlib.suppress(KeyError):  # another thread dropped it meanwhile
-                _GROUP_CACHE.move_to_end(key)
+        if group is None:  # planner threads share the cache (planner_service.core.lru)
+            return remember(_GROUP_CACHE, key, cls._build(n, t, e), GROUP_CACHE_SIZE)
+        touch(_GROUP_CACHE, key)
         return group
 
     @classmethod

@@ -7,7 +7,6 @@ environment all call these three functions.
 
 from __future__ import annotations
 
-import contextlib
 import math
 import struct
 from dataclasses import dataclass
@@ -18,6 +17,7 @@ import numpy as np
 from planner_service.core.batch import MAX_KERNEL_GOAL_ROWS
 from planner_service.core.contacts import ContactSystem
 from planner_service.core.errors import InfeasibleModeError, PlannerError
+from planner_service.core.lru import remember, touch
 from planner_service.core.modes import GROUP_CACHE_SIZE, ImpossibleModeError, ModeError, ModeSpace
 from planner_service.core.scene import (
     MAX_CHARACTERISTIC_LENGTH,
@@ -129,13 +129,9 @@ def _analysis(scene: Scene, L: float, key: bytes) -> ModeAnalysis:
     """:func:`analyze` of the scene whose geometry key is ``key``, kept in SCENE_ANALYSES."""
     a = SCENE_ANALYSES.get(key)
     if a is None:
-        a = SCENE_ANALYSES[key] = ModeAnalysis(ModeSpace(ContactSystem.from_scene(scene, L)))
-        while len(SCENE_ANALYSES) > GROUP_CACHE_SIZE:
-            with contextlib.suppress(KeyError):  # another thread dropped it first
-                SCENE_ANALYSES.popitem(last=False)
-    else:
-        with contextlib.suppress(KeyError):
-            SCENE_ANALYSES.move_to_end(key)
+        analysis = ModeAnalysis(ModeSpace(ContactSystem.from_scene(scene, L)))
+        return remember(SCENE_ANALYSES, key, analysis, GROUP_CACHE_SIZE)
+    touch(SCENE_ANALYSES, key)
     return a
 
 
@@ -252,10 +248,7 @@ def select(
         # cones, and the same goal again its stamps.
         system = ContactSystem.from_scene(scene, L)
         if system.rows_checked:  # else the checks of the path below raise
-            SEEN_ONCE[key] = None
-            while len(SEEN_ONCE) > GROUP_CACHE_SIZE:
-                with contextlib.suppress(KeyError):  # another thread dropped it first
-                    SEEN_ONCE.popitem(last=False)
+            remember(SEEN_ONCE, key, None, GROUP_CACHE_SIZE)
             G, b = _scaled_goal(g, system.characteristic_length)
             return select_in_one_pass(system, G, b, kf, scene.name, kept_hand_group(system))
     a = _analysis(scene, L, key)

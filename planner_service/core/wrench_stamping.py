@@ -26,7 +26,6 @@ highest ``Ψ`` (``Ψ > 0``), together with why each other mode dropped out.
 
 from __future__ import annotations
 
-import contextlib
 import math
 from collections import OrderedDict
 from collections.abc import Callable
@@ -54,6 +53,7 @@ from planner_service.core.cones import (
 from planner_service.core.contacts import ContactSystem
 from planner_service.core.hfvc import Hfvc
 from planner_service.core.hybrid_servoing import EIGEN_TOL, RANK_TOL, ZERO_VELOCITY_TOL
+from planner_service.core.lru import remember, touch
 from planner_service.core.modes import (
     _GROUP_CACHE,
     GROUP_CACHE_SIZE,
@@ -361,13 +361,8 @@ class ModeAnalysis:
         arrays = _ANALYSIS_CACHE.get(key)
         if arrays is None:
             i, j = self._all_fixed
-            arrays = _ANALYSIS_CACHE[key] = _b.analyze_groups(
-                env.wrench_cones.packed, hand.wrench_cones.packed, i, j, TOL
-            )
-            # Single calls on the OrderedDict (atomic under the GIL): planner threads share it.
-            while len(_ANALYSIS_CACHE) > GROUP_CACHE_SIZE:
-                with contextlib.suppress(KeyError):  # another thread dropped it first
-                    _ANALYSIS_CACHE.popitem(last=False)
+            arrays = _b.analyze_groups(env.wrench_cones.packed, hand.wrench_cones.packed, i, j, TOL)
+            remember(_ANALYSIS_CACHE, key, arrays, GROUP_CACHE_SIZE)  # shared by threads
         return arrays
 
     @cached_attribute
@@ -494,10 +489,7 @@ def kept_hand_group(system: ContactSystem) -> GroupModes | None:
     n, t, e = system.hand_normal, system.hand_tangent, system.hand_edges
     key = (n.shape[0], n.tobytes(), t.tobytes(), e.tobytes())
     if key not in _GROUP_CACHE and key not in HANDS_SEEN_ONCE:
-        HANDS_SEEN_ONCE[key] = None
-        while len(HANDS_SEEN_ONCE) > GROUP_CACHE_SIZE:
-            with contextlib.suppress(KeyError):  # another thread dropped it first
-                HANDS_SEEN_ONCE.popitem(last=False)
+        remember(HANDS_SEEN_ONCE, key, None, GROUP_CACHE_SIZE)
         return None
     return GroupModes._cached(n, t, e)
 
@@ -903,13 +895,9 @@ def shared_grasping_control(
         n = analysis.arrays.feasible.shape[0]
         st = _stamps(analysis, G, b, _all_asked(n))
         choices = _choices(analysis, st) if (st.status == _b.PENDING).any() else None
-        kept = cache[key] = _Stamped(st, choices)
-        while len(cache) > STAMP_CACHE_SIZE:
-            with contextlib.suppress(KeyError):  # another thread dropped it first
-                cache.popitem(last=False)
+        kept = remember(cache, key, _Stamped(st, choices), STAMP_CACHE_SIZE)
     else:
-        with contextlib.suppress(KeyError):  # another thread dropped it meanwhile
-            cache.move_to_end(key)
+        touch(cache, key)
     return _selection(_modes_of(analysis), kept.stamps, kept.choices, force_magnitude, scene)
 
 
