@@ -2,8 +2,8 @@
 
 Raw contact geometry (lists of :class:`oracles.RawContact`) drawn from grids, and
 the core's :class:`~planner_service.core.contacts.ContactSystem` built from it.
-Used by tests/test_modes.py, tests/test_margins.py and tests/test_stamping.py, so
-that test modules never import each other.
+Used by tests/test_modes.py, tests/test_margins.py and tests/test_stamping.py (and
+``exact_bits`` by the replan-cache tests), so that test modules never import each other.
 """
 
 from __future__ import annotations
@@ -15,6 +15,18 @@ import oracles as O
 from hypothesis import strategies as st
 
 from planner_service.core.contacts import ContactSystem
+
+
+def exact_bits(x):
+    """``x`` (a JSON-ready document, e.g. a Selection's ``to_dict()``) with every float as
+    its exact bits (``float.hex``): documents compare equal only when bit for bit equal."""
+    if isinstance(x, dict):
+        return {k: exact_bits(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [exact_bits(v) for v in x]
+    if isinstance(x, float):
+        return x.hex()
+    return x
 
 
 def core_system(env, hand, hand_pose, L=0.15):

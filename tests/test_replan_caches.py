@@ -21,6 +21,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from strategies import exact_bits
 
 from planner_service.core.contacts import ContactSystem
 from planner_service.core.modes import _GROUP_CACHE, GROUP_CACHE_SIZE, ModeSpace
@@ -36,22 +37,11 @@ from planner_service.core.wrench_stamping import (
 )
 
 
-def _hex(x):
-    """A Selection's JSON document with every float as its exact bits."""
-    if isinstance(x, dict):
-        return {k: _hex(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_hex(v) for v in x]
-    if isinstance(x, float):
-        return x.hex()
-    return x
-
-
 def _cold(scene, goal=None, **overrides):
     """``select`` with every cache cleared before and after: nothing reused."""
     clear_caches()
     try:
-        return _hex(select(scene, goal, **overrides).to_dict())
+        return exact_bits(select(scene, goal, **overrides).to_dict())
     finally:
         clear_caches()
 
@@ -78,7 +68,7 @@ def _statuses(doc):
 def test_the_same_request_again_gives_the_fresh_answer(name):
     scene = load_scene(name)
     fresh = _cold(scene)
-    docs = [_hex(select(scene).to_dict()) for _ in range(4)]  # one pass, kept, cached x2
+    docs = [exact_bits(select(scene).to_dict()) for _ in range(4)]  # one pass, kept, cached x2
     assert all(d == fresh for d in docs)
 
 
@@ -89,17 +79,17 @@ def test_a_goal_changed_in_place_is_not_answered_from_the_cache():
     L = scene.characteristic_length
     analysis = ModeAnalysis(ModeSpace(ContactSystem.from_scene(scene)))
     G, b = _scaled_goal(scene.goal, L)
-    first = _hex(shared_grasping_control(analysis, G, b, 1.0, "s").to_dict())
+    first = exact_bits(shared_grasping_control(analysis, G, b, 1.0, "s").to_dict())
     # The hand's x velocity and turn rate fixed instead (as many rows as the scene's goal).
     other = Goal(G=((0.0, 0.0, 0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0, 0.0, 1.0)), b=(0.05, 0.0))
     G2, b2 = _scaled_goal(other, L)
     G[...] = G2
     b[...] = b2
-    again = _hex(shared_grasping_control(analysis, G, b, 1.0, "s").to_dict())
+    again = exact_bits(shared_grasping_control(analysis, G, b, 1.0, "s").to_dict())
     clear_caches()
     fresh_analysis = ModeAnalysis(ModeSpace(ContactSystem.from_scene(scene)))
     G3, b3 = _scaled_goal(other, L)
-    fresh = _hex(shared_grasping_control(fresh_analysis, G3, b3, 1.0, "s").to_dict())
+    fresh = exact_bits(shared_grasping_control(fresh_analysis, G3, b3, 1.0, "s").to_dict())
     assert again == fresh
     assert _statuses(again) != _statuses(first)  # the cached answer would have failed
 
@@ -110,7 +100,7 @@ def test_a_changed_friction_after_cached_requests_gives_the_fresh_answer(group):
     for _ in range(3):  # one pass, kept, cached stamps
         select(scene)
     changed = _with_friction(scene, group, 0.05)
-    doc = _hex(select(changed).to_dict())
+    doc = exact_bits(select(changed).to_dict())
     assert doc == _cold(changed)
     assert doc != _cold(scene)  # the stale answer would have failed
 
@@ -125,7 +115,7 @@ def test_the_force_magnitude_is_applied_to_cached_stamps():
         sel = select(scene, force_magnitude=kf)
         assert sel.best is not None and sel.best.hfvc.n_af >= 1
         assert np.linalg.norm(sel.best.hfvc.eta_af) == pytest.approx(kf, rel=1e-12)
-        assert _hex(sel.to_dict()) == _cold(scene, force_magnitude=kf)
+        assert exact_bits(sel.to_dict()) == _cold(scene, force_magnitude=kf)
 
 
 def test_the_stamp_cache_is_bounded_and_forgets_the_oldest_goal():
@@ -140,14 +130,14 @@ def test_the_stamp_cache_is_bounded_and_forgets_the_oldest_goal():
     docs = []
     for goal in goals:
         G, b = _scaled_goal(goal, L)
-        docs.append(_hex(shared_grasping_control(analysis, G, b, 1.0, "s").to_dict()))
+        docs.append(exact_bits(shared_grasping_control(analysis, G, b, 1.0, "s").to_dict()))
     assert len(analysis._stamp_cache) == STAMP_CACHE_SIZE
     G, b = _scaled_goal(goals[0], L)  # forgotten: computed again
-    assert _hex(shared_grasping_control(analysis, G, b, 1.0, "s").to_dict()) == docs[0]
+    assert exact_bits(shared_grasping_control(analysis, G, b, 1.0, "s").to_dict()) == docs[0]
     for goal, doc in zip(goals, docs, strict=True):
         G, b = _scaled_goal(goal, L)
         fresh = ModeAnalysis(ModeSpace(ContactSystem.from_scene(scene)))
-        assert _hex(shared_grasping_control(fresh, G, b, 1.0, "s").to_dict()) == doc
+        assert exact_bits(shared_grasping_control(fresh, G, b, 1.0, "s").to_dict()) == doc
 
 
 @pytest.mark.parametrize("name", example_names())
@@ -164,13 +154,13 @@ def test_a_replan_after_a_pose_change_reuses_the_hand_group(name):
     )
     select(scene)  # the hand rows are met once
     assert hand_key in HANDS_SEEN_ONCE and hand_key not in _GROUP_CACHE
-    docs = [_hex(select(m).to_dict()) for m in moved]  # kept from the first move on
+    docs = [exact_bits(select(m).to_dict()) for m in moved]  # kept from the first move on
     assert hand_key in _GROUP_CACHE
     assert docs == expected
     assert docs[0] != docs[-1] or name.startswith("finger")  # the poses do matter
     # A new hand friction: other hand rows, computed afresh (and met once).
     changed = _with_friction(_moved(scene, 0.002), "hand_contacts", 0.3)
-    assert _hex(select(changed).to_dict()) == _cold(changed)
+    assert exact_bits(select(changed).to_dict()) == _cold(changed)
 
 
 def test_kept_hand_group_is_the_group_of_the_very_rows_and_bounded():

@@ -15,6 +15,7 @@ import math
 
 import numpy as np
 import pytest
+from strategies import exact_bits
 
 from planner_service.core.cones import circular_distance
 from planner_service.core.contacts import ContactSystem
@@ -181,17 +182,6 @@ def test_threads_planning_at_once_get_the_sequential_answers():
         assert np.allclose(numbers, numbers_0, rtol=1e-9, atol=1e-12)
 
 
-def _hex(x):
-    """``x`` (a Selection's JSON document) with every float as its exact bits."""
-    if isinstance(x, dict):
-        return {k: _hex(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_hex(v) for v in x]
-    if isinstance(x, float):
-        return x.hex()
-    return x
-
-
 def _goals(scene, rng):
     """The scene's goal, three random goals of 1-3 rows and one of 4 rows (beyond the
     compiled reachability test: the general path decides it per mode)."""
@@ -222,11 +212,11 @@ def test_first_second_and_later_requests_plan_the_same(name):
         one_pass = len(goal.G) <= MAX_KERNEL_GOAL_ROWS
         assert (key in SEEN_ONCE) == one_pass
         assert (key in SCENE_ANALYSES) == (not one_pass)
-        docs.append(_hex(first.to_dict()))
+        docs.append(exact_bits(first.to_dict()))
         second = select(scene, goal)
         assert key in SCENE_ANALYSES  # kept from the second request on
-        docs.append(_hex(second.to_dict()))
-        docs.append(_hex(select(scene, goal).to_dict()))
+        docs.append(exact_bits(second.to_dict()))
+        docs.append(exact_bits(select(scene, goal).to_dict()))
         clear_caches()
         G, b = scaled_goal(goal.G_array, goal.b_array, scene.characteristic_length)
         fresh = shared_grasping_control(
@@ -236,7 +226,7 @@ def test_first_second_and_later_requests_plan_the_same(name):
             scene.force_magnitude,
             scene.name,
         )
-        docs.append(_hex(fresh.to_dict()))
+        docs.append(exact_bits(fresh.to_dict()))
         assert docs[0] == docs[1] == docs[2] == docs[3]
         assert (first.best is None) == (fresh.best is None)
 
