@@ -56,7 +56,7 @@ from planner_service.core.wrench_stamping import Candidate
 from planner_service.service.messages import MessageError, PlanRequest, decode, encode
 from planner_service.service.transport import check_key, zenoh_config, zenoh_error_text
 from sgenv import control
-from sgenv.control import DEFAULT_CONTROL_PERIOD, HybridForceVelocityController
+from sgenv.control import DEFAULT_CONTROL_PERIOD, HybridForceVelocityController, physics_steps
 from sgenv.geometry import DEFAULT_CONTACT_GAP, current_scene, expand_mode, object_pose_from_hand
 from sgenv.limits import RobotLimits
 from sgenv.loop import ask
@@ -184,7 +184,7 @@ class SimRobotServer:
         self.controller = HybridForceVelocityController.for_sim(sim, gains)
         self.ground_truth = ground_truth
         self.limits = limits or RobotLimits()
-        self._slice_steps = max(1, int(round(control_period / sim.time_step)))
+        self._slice_steps = physics_steps(control_period, sim.time_step)
         self.rejected = 0  # commands that failed validation
         self.refused = 0  # valid commands beyond a limit (answered, never executed)
         self.executed = 0  # commands run to their end
@@ -407,7 +407,7 @@ class SimRobotServer:
 
     def _run(self, msg: HfvcCommand, command: Hfvc) -> HfvcCommand | None:
         """Run ``msg`` in control-period slices; a newer command arriving in between preempts it."""
-        total = max(1, int(round(msg.duration_s / self.sim.time_step)))
+        total = physics_steps(msg.duration_s, self.sim.time_step)
         done = 0
         with self._lock:
             self._last_command, self._last_elapsed = msg.sequence, 0.0

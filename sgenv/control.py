@@ -71,6 +71,7 @@ __all__ = [
     "Hfvc",
     "HybridForceVelocityController",
     "execute",
+    "physics_steps",
 ]
 
 # Control period of one HFVC action (s): 50 Hz, 20 physics steps at 1 kHz.
@@ -267,6 +268,12 @@ class HybridForceVelocityController:
         return law
 
 
+def physics_steps(duration: float, time_step: float) -> int:
+    """The physics steps that hold a command for ``duration`` s: ``round(duration /
+    time_step)``, at least one (a control period, a bridge command or its slices)."""
+    return max(1, int(round(duration / time_step)))
+
+
 def execute(
     sim: SharedGraspSim,
     controller: HybridForceVelocityController,
@@ -286,7 +293,7 @@ def execute(
         If given, the full :class:`SimState` after every step is appended (slow:
         a state costs a contact query).
     """
-    steps = max(1, int(round(period / sim.time_step)))
+    steps = physics_steps(period, sim.time_step)
     step, update, wrench = sim.step, controller.update, sim.hand_wrench_tuple  # bound once
     if record is None:
         sim.hold(controller.law(command), steps)  # the loop below in one call, to the bit

@@ -93,6 +93,7 @@ from sgenv.control import (
     DEFAULT_CONTROL_PERIOD,
     ControlGains,
     HybridForceVelocityController,
+    physics_steps,
 )
 from sgenv.geometry import DEFAULT_CONTACT_GAP, CurrentScene, current_scene, modes_agree
 from sgenv.sim import CONTACT_FORCE_TOLERANCE, SharedGraspSim, SimConfig, SimState
@@ -507,7 +508,7 @@ class SharedGraspEnv(gym.Env):
         self._task_start = 0.0  # sim time at the end of the preload (s)
         self._steps = 0
         # physics steps of a control period (sgenv.control.execute's)
-        self._period_steps = max(1, int(round(self.control_period / self.sim.time_step)))
+        self._period_steps = physics_steps(self.control_period, self.sim.time_step)
         # the preload's command as HybridForceVelocityController.law_of's terms (_press)
         self._preload_terms: _Terms | None = None
         # the last plain action's bits (R_a, omega_av, eta_af, n_af) and its command: the

@@ -74,11 +74,11 @@ import functools
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, TypeVar
 
 import numpy as np
 
 from planner_service.core.contacts import ContactSystem
+from planner_service.core.fields import from_fields
 from planner_service.core.modes import MODE_LETTERS
 from planner_service.core.planar import rotation
 from planner_service.core.scene import BoxObject, Contact, Goal, Pose, Scene
@@ -263,10 +263,8 @@ def _named_contact(
     detection makes a few per control period. The same instance (``NamedContact`` has
     no ``__post_init__``; tests/test_period_fast_paths.py).
     """
-    obj = _NEW(NamedContact)
-    _SETATTR(
-        obj,
-        "__dict__",
+    return from_fields(
+        NamedContact,
         {
             "name": name,
             "group": group,
@@ -278,11 +276,6 @@ def _named_contact(
             "surface": surface,
         },
     )
-    return obj
-
-
-_NEW, _SETATTR = object.__new__, object.__setattr__
-_T = TypeVar("_T")
 
 
 @dataclass(frozen=True)
@@ -782,12 +775,12 @@ def current_scene(
             norm = math.hypot(*n_h)
             n_h = (n_h[0] / norm, n_h[1] / norm)
         hand.append(_contact(p_h, n_h, c.friction, c.name))
-    hand_frame = _made(Pose, {"position": (hx, hy), "angle": hp[2]})
-    object_frame = _made(Pose, {"position": (op[0], op[1]), "angle": op[2]})
+    hand_frame = from_fields(Pose, {"position": (hx, hy), "angle": hp[2]})
+    object_frame = from_fields(Pose, {"position": (op[0], op[1]), "angle": op[2]})
     rank = model._environment_rank
     environment = tuple(env)
     obj = {"size": box.size, "mass": box.mass, "pose": object_frame, "shape": box.shape}
-    scene = _made(
+    scene = from_fields(
         Scene,
         {
             "name": initial.name,
@@ -795,12 +788,12 @@ def current_scene(
             "environment": environment,
             "hand_contacts": tuple(hand),
             "goal": initial.goal if goal_at is None else goal_at(hand_frame, object_frame),
-            "object": _made(BoxObject, obj),
+            "object": from_fields(BoxObject, obj),
             "characteristic_length": initial.characteristic_length,
             "force_magnitude": initial.force_magnitude,
         },
     )
-    return _made(
+    return from_fields(
         CurrentScene,
         {
             "scene": scene,
@@ -812,27 +805,14 @@ def current_scene(
     )
 
 
-def _made(cls: type[_T], fields: dict[str, Any]) -> _T:
-    """``cls(**fields)`` of a frozen dataclass without ``__post_init__``, made as ``copy.copy``
-    makes one: its ``__dict__`` at once (``fields`` in field order), not field by field
-    through ``object.__setattr__``. The same instance (tests/test_period_fast_paths.py): the
-    scene of the moment is made of a dozen of them every control period."""
-    obj = _NEW(cls)
-    _SETATTR(obj, "__dict__", fields)
-    return obj
-
-
 def _contact(
     position: tuple[float, float], normal: tuple[float, float], friction: float, name: str
 ) -> Contact:
-    """``Contact(position, normal, friction, name=name)``, made as :func:`_made` makes one."""
-    obj = _NEW(Contact)
-    _SETATTR(
-        obj,
-        "__dict__",
-        {"position": position, "normal": normal, "friction": friction, "name": name},
+    """``Contact(position, normal, friction, name=name)`` (:func:`from_fields`; the scene of
+    the moment is made of a dozen such objects every control period)."""
+    return from_fields(
+        Contact, {"position": position, "normal": normal, "friction": friction, "name": name}
     )
-    return obj
 
 
 def expand_mode(mode: str, environment_indices: tuple[int, ...], num_environment: int) -> str:

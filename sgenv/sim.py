@@ -109,6 +109,7 @@ import msgspec
 import numpy as np
 
 from planner_service.core.errors import SettingsError, check_dataclass
+from planner_service.core.fields import from_fields
 from planner_service.core.planar import cross, integrate_body_twist, rotation
 from planner_service.core.scene import Scene, SceneError, check_contacts_on_object, load_scene
 from sgenv.bullet import BulletClient
@@ -489,12 +490,7 @@ def _contact_state(fields: dict[str, Any]) -> ContactState:
     (``ContactState`` has no defaults and no ``__post_init__``): the same instance
     (tests/test_period_fast_paths.py).
     """
-    obj = _NEW(ContactState)
-    _SETATTR(obj, "__dict__", fields)
-    return obj
-
-
-_NEW, _SETATTR = object.__new__, object.__setattr__
+    return from_fields(ContactState, fields)
 
 
 def _fail(scene: Scene, reason: str) -> SimBuildError:
@@ -1238,10 +1234,8 @@ class SharedGraspSim:
                 )
             )
             letters.append("s")
-        state = _NEW(SimState)  # = SimState(**fields), as _contact_state makes one
-        _SETATTR(
-            state,
-            "__dict__",
+        return from_fields(  # = SimState(**fields), as _contact_state makes one
+            SimState,
             {
                 "time": self._steps * self.config.time_step,  # = self.time
                 "hand_pose": hq,  # made above for this state alone (only read there): no copies
@@ -1258,7 +1252,6 @@ class SharedGraspSim:
                 "named_contacts": tuple(moment),
             },
         )
-        return state
 
 
 @dataclass(frozen=True)

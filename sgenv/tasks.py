@@ -139,6 +139,7 @@ from planner_service.core.errors import (
     join_field,
     show,
 )
+from planner_service.core.fields import from_fields
 from planner_service.core.scene import Goal, Pose, Scene
 from planner_service.core.yaml_files import parse_yaml
 
@@ -1278,10 +1279,8 @@ def _running(progress: float, reward: float, stage: int) -> TaskStatus:
     in a running stage, every period but the last of a stage), made as ``copy.copy``
     makes one: its ``__dict__`` at once, without the frozen dataclass's per-field
     ``object.__setattr__`` (the same instance; tests/test_period_fast_paths.py)."""
-    status = _NEW(TaskStatus)
-    _SETATTR(
-        status,
-        "__dict__",
+    return from_fields(
+        TaskStatus,
         {
             "progress": progress,
             "reward": reward,
@@ -1293,10 +1292,6 @@ def _running(progress: float, reward: float, stage: int) -> TaskStatus:
             "stage_done": False,
         },
     )
-    return status
-
-
-_NEW, _SETATTR = object.__new__, object.__setattr__
 
 
 @dataclass

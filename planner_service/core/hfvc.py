@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from planner_service.core.fields import from_fields
 from planner_service.core.planar import scale_twist, scale_wrench, twist_scaling, wrench_scaling
 
 __all__ = ["ACTION_KEYS", "ORTHONORMAL_TOLERANCE", "PLANAR_DIM", "Hfvc"]
@@ -160,17 +161,16 @@ class Hfvc:
         # The planner's path (one HFVC per solved mode): the fields written straight into
         # the new object, as __init__ would (a frozen dataclass's __init__ sets each
         # through object.__setattr__; Hfvc has no __post_init__), at a third of the cost.
-        h = object.__new__(Hfvc)
-        h.__dict__.update(
-            n_af=n,
-            n_av=PLANAR_DIM - n,
-            R_a=R,
-            velocity_rows=R[n:] @ d,
-            omega_av=omega,
-            force_rows=R[:n] @ d_inv,
-            eta_af=eta,
-        )
-        return h
+        fields = {
+            "n_af": n,
+            "n_av": PLANAR_DIM - n,
+            "R_a": R,
+            "velocity_rows": R[n:] @ d,
+            "omega_av": omega,
+            "force_rows": R[:n] @ d_inv,
+            "eta_af": eta,
+        }
+        return from_fields(Hfvc, fields)
 
     @classmethod
     def velocity(cls, twist: Any, characteristic_length: float) -> Hfvc:
