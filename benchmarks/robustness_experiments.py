@@ -8,6 +8,7 @@ Writes JSON results under docs/robustness-data/ and figures under docs/figures/:
     .venv/bin/python benchmarks/robustness_experiments.py force-direction-fine [--workers 2]
     .venv/bin/python benchmarks/robustness_experiments.py map [--grid 9] [--samples 100] [--workers 2]
     .venv/bin/python benchmarks/robustness_experiments.py baselines [--trials 40] [--workers 2]
+    .venv/bin/python benchmarks/robustness_experiments.py external-force [--trials 80] [--workers 2]
     .venv/bin/python benchmarks/robustness_experiments.py plot      # re-plot stored results
     .venv/bin/python benchmarks/robustness_experiments.py tables    # markdown tables of them
 
@@ -317,6 +318,84 @@ def baselines(args: argparse.Namespace) -> None:
         )
 
 
+#: The push tasks whose two orders part (docs/robustness.md §3): Φ_g-only's slide
+#: against the planner's pivot.
+PUSH_TASKS = ("cube-push", "cube-push-offset", "tall-box-push")
+
+
+def external_force(args: argparse.Namespace) -> None:
+    """The three baselines on the push tasks under ``external-force.yaml`` (the default
+    randomization plus a constant external force on the object), and, per trial, the
+    outcome the disturbance margin (LP, N) predicts for the mode each ranking picks at
+    the task's initial scene: kept when the drawn force is below the margin along its
+    direction (the object's weight as a load, gravity on as in the simulation)."""
+    from planner_service.core.disturbance_margin import disturbance_margin
+    from sgenv.baselines import baseline_planner, run_baselines
+    from sgenv.env import SharedGraspEnv
+    from sgenv.tasks import load_task
+
+    t0 = time.perf_counter()
+    tasks = args.tasks or list(PUSH_TASKS)
+    with _pool(args.workers) as pool:
+        result = run_baselines(
+            tasks, trials=args.trials, seed=args.seed, randomization="external-force", executor=pool
+        )
+    doc = result.to_dict()
+    predictions = []
+    for task_name, baseline, summary in result.summaries:
+        if baseline == "position":
+            continue
+        task = load_task(task_name)
+        env = SharedGraspEnv(None, task_name)
+        try:
+            env.reset(seed=0)
+            scene, goal = env.initial_scene, env.stage_goal()
+        finally:
+            env.close()
+        best = baseline_planner(baseline).plan(scene, goal).best
+        assert best is not None, f"{task_name}: no plan at the initial scene"
+        mode = best.mode
+        confusion = {"kept_kept": 0, "kept_lost": 0, "lost_kept": 0, "lost_lost": 0}
+        for row in summary.rows:
+            fx = float(row.perturbation.get("external_force_x", 0.0))
+            fy = float(row.perturbation.get("external_force_y", 0.0))
+            size = math.hypot(fx, fy)
+            m = (
+                disturbance_margin(
+                    scene, mode, directions=[(fx, fy, 0.0)], weight_load=True, goal=goal
+                )
+                .margins[0]
+                .margin
+            )
+            predicted = m is None or size < m
+            key = ("kept" if predicted else "lost") + "_" + ("kept" if row.success else "lost")
+            confusion[key] += 1
+        agree = confusion["kept_kept"] + confusion["lost_lost"]
+        predictions.append(
+            {
+                "task": task.name,
+                "baseline": baseline,
+                "mode": mode,
+                "predicted_successes": confusion["kept_kept"] + confusion["kept_lost"],
+                "confusion": confusion,
+                "agreement": agree / len(summary.rows),
+            }
+        )
+    doc["predictions"] = predictions
+    doc["wall_s"] = time.perf_counter() - t0
+    _write(args.name or "baselines-external-force", doc)
+    for row in doc["rows"]:
+        print(
+            f"  {row['task']:16s} {row['baseline']:11s} {row['successes']:3d}/{row['trials']} "
+            f"ci95 [{row['ci95'][0]:.3f}, {row['ci95'][1]:.3f}]  {row['failures']}"
+        )
+    for p in predictions:
+        print(
+            f"  {p['task']:16s} {p['baseline']:11s} {p['mode']}: predicted "
+            f"{p['predicted_successes']}, {p['confusion']}, agreement {p['agreement']:.3f}"
+        )
+
+
 def plot(args: argparse.Namespace) -> None:
     from sgenv.figures import plot_break_away, plot_control_law_map
 
@@ -481,6 +560,18 @@ def tables(args: argparse.Namespace) -> None:
                 f"| {task} | {r['baseline']} | {r['successes']}/{r['trials']} | {100 * r['success_rate']:.0f} % | "
                 f"[{100 * r['ci95'][0]:.1f}, {100 * r['ci95'][1]:.1f}] % | {fails} |"
             )
+        if d.get("predictions"):
+            print(
+                "\n| task | baseline (mode) | predicted kept | kept & kept | kept, lost | lost, kept | lost & lost | agreement |"
+            )
+            print("|---|---|---|---|---|---|---|---|")
+            for p in d["predictions"]:
+                c = p["confusion"]
+                print(
+                    f"| {p['task']} | {p['baseline']} ({p['mode']}) | {p['predicted_successes']}/{sum(c.values())} | "
+                    f"{c['kept_kept']} | {c['kept_lost']} | {c['lost_kept']} | {c['lost_lost']} | "
+                    f"{100 * p['agreement']:.1f} % |"
+                )
 
 
 def main() -> None:
@@ -496,6 +587,7 @@ def main() -> None:
             "force-direction-fine",
             "map",
             "baselines",
+            "external-force",
             "plot",
             "tables",
         ],
@@ -521,6 +613,7 @@ def main() -> None:
         "force-direction-fine": force_direction_fine,
         "map": control_law_map,
         "baselines": baselines,
+        "external-force": external_force,
         "plot": plot,
         "tables": tables,
     }[args.what](args)

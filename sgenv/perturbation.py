@@ -66,7 +66,8 @@ A mapping from field names to a distribution; fields not named stay nominal::
     gravity: {choice: [true, false]}                  # one of the values, equally likely
     impulse_duration: 0.02                            # a constant
 
-Bundled files resolve by name (``default``, ``none``, ``friction``). Bad files raise
+Bundled files resolve by name (``default``, ``none``, ``friction``, ``force-direction``,
+``external-force``; :func:`randomization_names`). Bad files raise
 :class:`RandomizationError`, one line ``"<file>: <field>: <problem>"``, e.g.
 ``"default.yaml: table_friction_scale.hi: must be >= lo (1.2), got 0.8"``.
 

@@ -281,6 +281,31 @@ def test_bundled_randomizations_load_and_stay_in_bounds():
             r.draw(0, k)  # a SimPerturbation: checked against its bounds
 
 
+@pytest.mark.parametrize(
+    ("name", "extra"),
+    [
+        ("force-direction", {"force_direction_error"}),
+        ("external-force", {"external_force_x", "external_force_y"}),
+    ],
+)
+def test_files_that_extend_the_default_keep_its_distributions(name, extra):
+    # docs/robustness.md §3 compares these files with the default one: the same
+    # modelling errors, plus the named fields only.
+    default = dict(load_randomization("default").fields)
+    fields = dict(load_randomization(name).fields)
+    assert set(fields) - set(default) == extra
+    assert {k: v for k, v in fields.items() if k not in extra} == default
+
+
+def test_external_force_file_draws_forces_within_its_range():
+    r = load_randomization("external-force")
+    forces = [(p.external_force_x, p.external_force_y) for p in (r.draw(3, k) for k in range(200))]
+    xs, ys = np.array(forces).T
+    assert np.all(np.abs(xs) <= 8.0) and np.all(np.abs(ys) <= 8.0)
+    # uniform on [-8, 8]: 200 draws reach both signs and beyond 6 N on each axis
+    assert xs.min() < -6 and xs.max() > 6 and ys.min() < -6 and ys.max() > 6
+
+
 # --------------------------------------------------------------- bad input
 @pytest.mark.parametrize(
     ("text", "field", "problem"),
