@@ -9,6 +9,7 @@ Writes JSON results under docs/robustness-data/ and figures under docs/figures/:
     .venv/bin/python benchmarks/robustness_experiments.py map [--grid 9] [--samples 100] [--workers 2]
     .venv/bin/python benchmarks/robustness_experiments.py baselines [--trials 40] [--workers 2]
     .venv/bin/python benchmarks/robustness_experiments.py external-force [--trials 80] [--workers 2]
+    .venv/bin/python benchmarks/robustness_experiments.py psi-newtons [--samples 72]
     .venv/bin/python benchmarks/robustness_experiments.py plot      # re-plot stored results
     .venv/bin/python benchmarks/robustness_experiments.py tables    # markdown tables of them
 
@@ -396,6 +397,59 @@ def external_force(args: argparse.Namespace) -> None:
         )
 
 
+def psi_newtons(args: argparse.Namespace) -> None:
+    """The paper's reading of K_F Ψ as "the minimal magnitude of the disturbance force
+    that can change mode", tested on every plan of the bundled cases: K_F Ψ against the
+    smallest disturbance margin (LP, N) over --samples force directions on the object
+    (its weight as a load), and Spearman's ρ between Ψ and that margin."""
+    from scipy.stats import spearmanr
+
+    from planner_service.core.disturbance_margin import disturbance_margin
+    from sgenv.robustness import load_case
+
+    rows = []
+    for name in CASES:
+        for e in load_case(name).entries:
+            d = disturbance_margin(
+                e.scene,
+                e.mode,
+                goal=e.goal,
+                polar=args.samples,
+                weight_load=e.scene.object is not None,
+            )
+            forces = [m for m in d.margins if m.kind == "force"]
+            weakest = min(forces, key=lambda m: m.margin)
+            rows.append(
+                {
+                    "case": name,
+                    "label": e.label,
+                    "mode": e.mode,
+                    "psi": d.psi,
+                    "kf_psi_n": d.force_magnitude * d.psi,
+                    "min_margin_n": weakest.margin,
+                    "weakest_angle": weakest.angle,
+                }
+            )
+            r = rows[-1]
+            print(
+                f"  {name:28s} {e.label:26s} Ψ {r['psi']:.3f}  K_F Ψ {r['kf_psi_n']:5.2f} N  "
+                f"min margin {r['min_margin_n']:6.2f} N"
+            )
+    rho = float(spearmanr([r["psi"] for r in rows], [r["min_margin_n"] for r in rows])[0])
+    per_case = {}
+    for name in CASES:
+        mine = [r for r in rows if r["case"] == name]
+        if len({r["psi"] for r in mine}) > 1:
+            per_case[name] = float(
+                spearmanr([r["psi"] for r in mine], [r["min_margin_n"] for r in mine])[0]
+            )
+    _write(
+        "psi-newtons",
+        {"directions": args.samples, "rows": rows, "spearman": rho, "spearman_per_case": per_case},
+    )
+    print(f"  Spearman ρ(Ψ, min margin) over {len(rows)} plans: {rho:.2f}; per case {per_case}")
+
+
 def plot(args: argparse.Namespace) -> None:
     from sgenv.figures import plot_break_away, plot_control_law_map
 
@@ -588,6 +642,7 @@ def main() -> None:
             "map",
             "baselines",
             "external-force",
+            "psi-newtons",
             "plot",
             "tables",
         ],
@@ -614,6 +669,7 @@ def main() -> None:
         "map": control_law_map,
         "baselines": baselines,
         "external-force": external_force,
+        "psi-newtons": psi_newtons,
         "plot": plot,
         "tables": tables,
     }[args.what](args)
