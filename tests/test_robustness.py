@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from planner_service.core.disturbance_margin import disturbance_margin
 from planner_service.core.planner import stamp
 from planner_service.core.scene import Goal, load_scene
 from sgenv.robustness import (
@@ -206,6 +207,44 @@ def test_a_push_along_gravity_beyond_the_force_balance_breaks_the_pivot():
     assert doc["modes"][0]["psi"] == pytest.approx(
         stamp(case.scene, "sfff", goal).candidates[0].psi
     )
+
+
+#: A constant force on the object along −x of W (N): between the newton margins of the
+#: rough table's pivot and slide along that direction (docs/robustness.md §3, "Under an
+#: external force"), each more than a factor 2 away from it.
+PUSH_ALONG_MINUS_X = 8.0
+
+
+@pytest.mark.slow
+def test_a_force_on_the_object_breaks_the_pivot_of_larger_psi_and_not_the_slide():
+    """cube-palm-rough, x-velocity goal: the pivot sfff has the larger Ψ, the slide llff
+    the larger Φ_g. Along −x the linear program (planner_service/core/disturbance_margin.py,
+    not the simulator) balances less than PUSH_ALONG_MINUS_X / 2 on the pivot and more than
+    2 x PUSH_ALONG_MINUS_X on the slide. In the simulation the pivot must lose its mode
+    under that force and the slide keep it: the order of the newton margins, not of Ψ."""
+    scene = load_scene("cube-palm-rough")
+    goal = Goal(((1.0, 0, 0, 0, 0, 0),), (-0.02,))
+    psi = {m: stamp(scene, m, goal).candidates[0].psi for m in ("llff", "sfff")}
+    assert psi["sfff"] > psi["llff"] > 0
+    margin = {
+        m: disturbance_margin(scene, m, directions=[(-1.0, 0.0, 0.0)], weight_load=True, goal=goal)
+        .margins[0]
+        .margin
+        for m in psi
+    }
+    assert margin["sfff"] < PUSH_ALONG_MINUS_X / 2 and margin["llff"] > 2 * PUSH_ALONG_MINUS_X
+    case = case_from_dict(
+        {
+            "scene": "cube-palm-rough",
+            "goal": X_VELOCITY,
+            "entries": [{"mode": "llff"}, {"mode": "sfff"}],
+            "perturb": [f"external_force_x:-{PUSH_ALONG_MINUS_X}:0"],
+            "steps": 2,
+            "trials": 1,
+        }
+    )
+    holds = {e.mode: e.holds["external_force_x"] for e in run_robustness(case).entries}
+    assert holds == {"llff": [True, True], "sfff": [True, False]}
 
 
 def test_box_on_corners_builds_the_box_between_them():
