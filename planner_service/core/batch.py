@@ -15,7 +15,7 @@ so Python touches only their result arrays:
 The per-mode entry points (:func:`~planner_service.core.wrench_stamping.goal_reachable`,
 :func:`~planner_service.core.wrench_stamping.velocity_compatible`,
 :func:`~planner_service.core.hybrid_servoing.is_crashing`, ...) call the same
-kernels (:func:`~planner_service.core.cones._relint_products`,
+kernels (:func:`_relint_test`,
 :func:`~planner_service.core.hybrid_servoing._crashing_into`, ...), so each formula
 has one implementation and the batched and per-mode answers agree bit for bit.
 
@@ -23,6 +23,9 @@ Speed: a batched pass builds its cones one after another in one set of scratch
 buffers (:class:`~planner_service.core.cones.ConeWork`) instead of allocating arrays per
 cone, and Python calls it through :func:`analyze_groups` / :func:`stamp_modes`, which
 pass the structures' arrays one by one (numba types a NamedTuple argument in Python).
+The tests with a one-dimensional cone (a one-row goal, ``n_av = 1``: most of them) are
+decided from the signs of the products (:func:`_relint_products_1`), the same answers
+as building the cone.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ import numpy as np
 from planner_service.core._jit import kernel
 from planner_service.core.cones import (
     ConeArrays,
+    ConeWork,
     Halfspaces,
     PackedCones,
     _cone_work,
@@ -50,7 +54,7 @@ from planner_service.core.cones import (
 )
 from planner_service.core.hybrid_servoing import _crashing_into, _servo
 from planner_service.core.margins import _phi_g_into
-from planner_service.core.modes import _natural_constraints
+from planner_service.core.modes import _F, _S
 
 #: Status codes of the kernels: the order of
 #: :class:`~planner_service.core.wrench_stamping.Status`, then the two the kernels
@@ -133,12 +137,80 @@ def _times_transpose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+@kernel(inline=True)
+def _relint_products_1(a: np.ndarray, c0: int, b: np.ndarray, x: np.ndarray, tol: float) -> bool:
+    """:func:`~planner_service.core.cones._relint_products` for one row ``b`` (d = 1): the
+    same answer from the signs of the products, without building their cone.
+
+    With ``d = 1`` the zero-padded products are ``(s_i, 0, 0)``: each with
+    ``sqrt(s_i²) > tol`` becomes a unit row ``(±1, 0, 0)`` of the sign of ``s_i``, the others
+    are dropped (the same test as there: ``s_i² + 0 + 0`` is ``s_i²``). Their span is the
+    x axis if any row is kept (the Gram-Schmidt residuals are round-off, far below
+    ``tol``), else ``{0}``; the one facet is the first kept row's direction when every kept
+    row has its sign (every dot product is then about +1, else one is about -1; which
+    kept row the Gram-Schmidt pivots on does not matter), none otherwise (a line). The relative-interior test of ``x = (x_0, 0, 0)`` then reads:
+    ``sqrt(x_0²) <= tol``: true iff there is no facet; else false with no kept row (the
+    complement ``I`` rejects it), true for a line, and for a ray true iff ``x_0`` has
+    the ray's sign (the facet's dot product is about ±1 against ``tol``).
+    """
+    first = 0.0  # sign of the first kept row (0: none kept)
+    mixed = False
+    for i in range(a.shape[0]):
+        s = 0.0
+        for c in range(b.shape[1]):
+            s += a[i, c0 + c] * b[0, c]
+        if np.sqrt(s * s) > tol:
+            sign = 1.0 if s > 0 else -1.0
+            if first == 0.0:
+                first = sign
+            elif sign != first:
+                mixed = True
+    x0 = x[0]
+    if np.sqrt(x0 * x0) <= tol:
+        return first == 0.0 or mixed
+    return first != 0.0 and (mixed or (x0 > 0) == (first > 0))
+
+
+@kernel(inline=True)
+def _relint_test(
+    a: np.ndarray, c0: int, b: np.ndarray, x: np.ndarray, w: ConeWork, tol: float
+) -> bool:
+    """:func:`~planner_service.core.cones._relint_products` (``x`` in the relative interior
+    of the cone of ``a[:, c0:c0 + p] @ b.T``), by :func:`_relint_products_1` when ``b`` has
+    one row (a one-row goal, ``n_av = 1``: most tests of a selection)."""
+    if b.shape[0] == 1:
+        return _relint_products_1(a, c0, b, x, tol)
+    return _relint_products(a, c0, b, x, w, tol)
+
+
+@kernel(inline=True)
+def _equality_rows_into(
+    normal: np.ndarray, tangent: np.ndarray, code: np.ndarray, hand: bool, out: np.ndarray, k: int
+) -> int:
+    """Append one group mode's velocity-face equalities ``E v = 0`` (the normals of
+    ``f``, ``l``, ``r`` contacts, each ``f`` contact's tangent after its normal), as rows
+    on scaled ``V`` (``[e, 0]``, or ``[h, −h]`` with ``hand``), to ``out[k:]``; returns the
+    end. The rows of ``N_m`` of :func:`~planner_service.core.modes._natural_constraints`
+    (its ``_face_rows``, then ``_scaled_rows``), in their order, without its arrays."""
+    for i in range(code.shape[0]):
+        c = code[i]
+        if c == _S:
+            continue
+        for t in range(2 if c == _F else 1):
+            src = normal if t == 0 else tangent
+            for col in range(3):
+                out[k, col] = src[i, col]
+                out[k, 3 + col] = -src[i, col] if hand else 0.0
+            k += 1
+    return k
+
+
 @kernel
 def _goal_reachable(face_generators: np.ndarray, G: np.ndarray, b: np.ndarray, tol: float) -> bool:
     """docs/method.md §6.2 for at most :data:`MAX_KERNEL_GOAL_ROWS` goal rows: ``b`` in the
     relative interior of the cone of ``G Γᵀ`` (Γ: the face's generators, rows)."""
     w = _cone_work(_work_rows(face_generators.shape[0]))
-    return _relint_products(face_generators, 0, G, b, w, tol)
+    return _relint_test(face_generators, 0, G, b, w, tol)
 
 
 @kernel
@@ -148,7 +220,7 @@ def _velocity_compatible(
     """V-feasibility (docs/method.md §7 step 3): ``ω_av`` in the relative interior of the
     cone of ``R_a^(av)`` applied to the hand part of the face's generators (scaled V)."""
     w = _cone_work(_work_rows(face_generators.shape[0]))
-    return _relint_products(face_generators, 3, velocity_rows, omega, w, tol)
+    return _relint_test(face_generators, 3, velocity_rows, omega, w, tol)
 
 
 @kernel
@@ -289,6 +361,8 @@ def _stamp_modes(
     af_slot = analysis.slot[all_fixed]
     af_feasible = feasible[all_fixed]
     pc = analysis.mode_cones
+    # N_m of the mode at hand: at most two rows per contact (an f contact's).
+    n_rows = np.empty((2 * (env_codes.shape[1] + hand_codes.shape[1]), 6))
     for m in range(n):
         comp_off[m + 1] = comp_off[m]
         if not feasible[m]:
@@ -299,15 +373,14 @@ def _stamp_modes(
         if reach[m] != REACH_UNKNOWN:
             ok = reach[m] == 1
         else:
-            ok = _relint_products(vg[vg_off[m] : vg_off[m + 1]], 0, G, b, w, tol)
+            ok = _relint_test(vg[vg_off[m] : vg_off[m + 1]], 0, G, b, w, tol)
         if not ok:
             status[m] = GOAL_UNREACHABLE
             continue
         i, j = m // nh, m % nh
-        N = _natural_constraints(
-            env_normal, env_tangent, env_codes[i], hand_normal, hand_tangent, hand_codes[j]
-        )[0]
-        nav, r_a, omega = _servo(N, G, b, rank_tol, eigen_tol)
+        r = _equality_rows_into(env_normal, env_tangent, env_codes[i], False, n_rows, 0)
+        r = _equality_rows_into(hand_normal, hand_tangent, hand_codes[j], True, n_rows, r)
+        nav, r_a, omega = _servo(n_rows[:r], G, b, rank_tol, eigen_tol)
         if nav < 0:
             status[m] = NO_HFVC
             continue
@@ -326,7 +399,7 @@ def _stamp_modes(
             if (
                 q != m
                 and feasible[q]
-                and _relint_products(vg[vg_off[q] : vg_off[q + 1]], 3, r_av, omega, w, tol)
+                and _relint_test(vg[vg_off[q] : vg_off[q + 1]], 3, r_av, omega, w, tol)
             ):
                 comp[k] = q
                 k += 1

@@ -31,12 +31,14 @@ from planner_service.core.cones import (
     Cone,
     ConeWork,
     Halfspaces,
+    MeetScratch,
     _complement,
     _cone_data,
     _cone_work,
     _fit,
     _generated_into,
-    _intersection_into,
+    _meets_rows,
+    _unit_rows_into,
     _work_rows,
 )
 from planner_service.core.hfvc import Hfvc
@@ -153,7 +155,14 @@ def _complement_rows(basis: np.ndarray, n: int) -> np.ndarray:
 def _servo(N: np.ndarray, G: np.ndarray, b: np.ndarray, rank_tol: float, eigen_tol: float):
     """Steps 1 and 3–5 of docs/method.md §6; ``n_av = -1`` when there is no HFVC."""
     none = (-1, np.zeros((3, 3)), np.zeros(0))
-    ng = np.vstack((N, G))
+    rn = N.shape[0]
+    ng = np.empty((rn + G.shape[0], 6))  # [N; G] (numba's np.vstack costs more)
+    for i in range(rn):
+        for c in range(6):
+            ng[i, c] = N[i, c]
+    for i in range(G.shape[0]):
+        for c in range(6):
+            ng[rn + i, c] = G[i, c]
     basis_n = _orthonormal_rows(N, rank_tol)
     basis_ng = _orthonormal_rows(ng, rank_tol)
     n_av = basis_ng.shape[0] - basis_n.shape[0]
@@ -178,7 +187,7 @@ def _servo(N: np.ndarray, G: np.ndarray, b: np.ndarray, rank_tol: float, eigen_t
         big = np.argmax(np.abs(v))  # canonical sign: largest component positive
         c[i] = v if v[big] >= 0 else -v
     rhs = np.zeros(ng.shape[0])
-    rhs[N.shape[0] :] = b
+    rhs[rn:] = b
     v_star = np.linalg.lstsq(ng, rhs)[0]
     omega = c @ v_star
     for i in range(n_av):
@@ -271,7 +280,15 @@ def _crashing_into(
     tol: float,
 ) -> bool:
     """:func:`_crashing` on the buffers ``w``: ``C_v``'s generators (those of
-    :func:`_velocity_cone_generators`, in its order) go straight into ``w.gens``."""
+    :func:`_velocity_cone_generators`, in its order) go straight into ``w.gens``.
+
+    ``C_AF ∩ C_v ≠ {0}`` is decided as :func:`~planner_service.core.cones._intersection_into`
+    builds the intersection — the same unit rows (``C_AF``'s facets, ``C_v``'s, then both
+    complements), the same null-space test and cross products — but stops at the first
+    witness (:func:`~planner_service.core.cones._meets_rows`): the intersection is
+    non-zero exactly when it has a line or an extreme ray, and the rest of its
+    construction (its rays' cone) is not needed for the answer.
+    """
     n = rows.shape[0]
     gens = _fit(w.gens, 2 * n)
     k = n
@@ -283,9 +300,12 @@ def _crashing_into(
                 gens[k, c] = rows[i, c]
             k += 1
     facets, _, comp = _generated_into(gens, k, w, tol)
-    # _intersection_into reads both cones' rows before it writes to w.
-    meet = _intersection_into(all_fixed, Halfspaces(facets, comp), w, tol)
-    return meet.span.shape[0] > 0
+    ge_a, eq_a = all_fixed.inequalities, all_fixed.equalities
+    total = ge_a.shape[0] + facets.shape[0] + eq_a.shape[0] + comp.shape[0]
+    planes = _fit(w.planes, total)  # not w.facets / w.comp, which hold C_v's rows
+    ni = _unit_rows_into(facets, planes, _unit_rows_into(ge_a, planes, 0, tol), tol)
+    end = _unit_rows_into(comp, planes, _unit_rows_into(eq_a, planes, ni, tol), tol)
+    return _meets_rows(MeetScratch(planes, _fit(w.work, end), w.basis, w.cand), end, ni, tol)
 
 
 def velocity_cone(servo: Hfvc, zero_tol: float = ZERO_VELOCITY_TOL) -> Cone:
