@@ -343,14 +343,13 @@ def _add_crosses(
     with_u: bool,
     rows: np.ndarray,
     m: int,
-    ge: np.ndarray,
-    eq: np.ndarray,
+    ni: int,
     tol: float,
     first: bool,
 ) -> int:
     """Both directions ``±(a × b)/|a × b|`` of many pairs ``(a, b)``, each appended
-    like :func:`_add_if_inside` (in the cone ``{ge x >= 0, eq x = 0}`` within ``tol``,
-    no equal direction already in ``buf[:k]``); returns the new count.
+    like :func:`_add_if_inside` (in the cone ``{rows[:ni] x >= 0, rows[ni:m] x = 0}``
+    within ``tol``, no equal direction already in ``buf[:k]``); returns the new count.
 
     The pairs, in order: ``(u, rows[j])`` for each ``j < m`` when ``with_u``, else
     ``(rows[i], rows[j])`` for each ``i < j < m``. With ``first``, return
@@ -359,7 +358,11 @@ def _add_crosses(
     The tests are written out here rather than calling :func:`_add_if_inside` per
     direction: an inlined helper taking arrays (or a NamedTuple of them) in the
     innermost loop costs atomic reference-count updates per array per call, which
-    made these loops several times slower. The arithmetic is the same, term by term.
+    made these loops several times slower; for the same reason the constraint rows are
+    ``rows`` itself (by count), not views of it. The arithmetic is the same, term by
+    term. Both directions are tested in one pass over the rows: each product of
+    ``−x`` is the exact negation of that of ``x`` (IEEE rounding is symmetric), so
+    ``(−x)·g < −tol`` is ``x·g > tol`` and ``|(−x)·e| = |x·e|``.
     """
     pairs = not with_u
     for i in range(m if pairs else 1):
@@ -370,19 +373,27 @@ def _add_crosses(
             if cn <= tol:
                 continue
             x = (c[0] / cn, c[1] / cn, c[2] / cn)
+            pos, neg = True, True  # x, −x inside the inequalities so far
+            for r in range(ni):
+                d = rows[r, 0] * x[0] + rows[r, 1] * x[1] + rows[r, 2] * x[2]
+                if d < -tol:
+                    pos = False
+                    if not neg:
+                        break
+                elif d > tol:
+                    neg = False
+                    if not pos:
+                        break
+            if not (pos or neg):
+                continue
+            for r in range(ni, m):
+                if abs(rows[r, 0] * x[0] + rows[r, 1] * x[1] + rows[r, 2] * x[2]) > tol:
+                    pos, neg = False, False
+                    break
             for side in range(2):
+                inside = pos if side == 0 else neg
                 if side == 1:
                     x = (-x[0], -x[1], -x[2])
-                inside = True
-                for r in range(ge.shape[0]):
-                    if ge[r, 0] * x[0] + ge[r, 1] * x[1] + ge[r, 2] * x[2] < -tol:
-                        inside = False
-                        break
-                if inside:
-                    for r in range(eq.shape[0]):
-                        if abs(eq[r, 0] * x[0] + eq[r, 1] * x[1] + eq[r, 2] * x[2]) > tol:
-                            inside = False
-                            break
                 if not inside:
                     continue
                 if first:
@@ -403,7 +414,7 @@ def _add_crosses(
     return k
 
 
-@kernel
+@kernel(inline=True)
 def _facets_into(g: np.ndarray, span: np.ndarray, buf: np.ndarray, tol: float) -> int:
     """Inward unit facet normals (within ``span``) of the cone of unit rows ``g``, written
     to ``buf`` (at least ``2 n² + 2`` rows for ``n`` rows of ``g``); returns their count.
@@ -415,22 +426,22 @@ def _facets_into(g: np.ndarray, span: np.ndarray, buf: np.ndarray, tol: float) -
     """
     d = span.shape[0]
     n = g.shape[0]
-    dual = Halfspaces(g, g[:0])  # directions on the non-negative side of all g
     k = 0
     if d == 1:
+        dual = Halfspaces(g, g[:0])  # directions on the non-negative side of all g
         u = span[0]
         k = _add_if_inside(buf, k, (u[0], u[1], u[2]), dual, tol)
         if k == 0:
             k = _add_if_inside(buf, k, (-u[0], -u[1], -u[2]), dual, tol)
     elif d == 2:
         nu = _cross3(span[0], span[1])
-        k = _add_crosses(buf, k, nu, True, g, n, g, dual.equalities, tol, False)
+        k = _add_crosses(buf, k, nu, True, g, n, n, tol, False)
     elif d == 3:
-        k = _add_crosses(buf, k, _ORIGIN, False, g, n, g, dual.equalities, tol, False)
+        k = _add_crosses(buf, k, _ORIGIN, False, g, n, n, tol, False)
     return k
 
 
-@kernel
+@kernel(inline=True)
 def _rays_into(
     planes: np.ndarray, ni: int, ne: int, w: ConeWork, tol: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -445,11 +456,11 @@ def _rays_into(
     n_rows = ni + ne
     m = _complement_into(w.basis, _span_into(planes, n_rows, w.work, w.basis, tol), planes, n_rows)
     buf = _fit(w.cand, 2 * m * m + 2)
-    k = _add_crosses(buf, 0, _ORIGIN, False, planes, m, planes[:ni], planes[ni:m], tol, False)
+    k = _add_crosses(buf, 0, _ORIGIN, False, planes, m, ni, tol, False)
     return buf[:k], planes[n_rows:m]
 
 
-@kernel
+@kernel(inline=True)
 def _generated_into(
     raw: np.ndarray, n: int, w: ConeWork, tol: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -476,7 +487,7 @@ def _generated_cone(raw: np.ndarray, n: int, w: ConeWork, tol: float) -> ConeArr
     return ConeArrays(rays, lin, facets, span, comp)
 
 
-@kernel
+@kernel(inline=True)
 def _halfspace_cone(planes: np.ndarray, ni: int, ne: int, w: ConeWork, tol: float) -> ConeArrays:
     """:class:`ConeArrays` of ``{planes[:ni] x >= 0, planes[ni:ni + ne] x = 0}`` (unit rows,
     room for 3 more), as views into ``w``: its canonical generators, then their cone."""
@@ -569,7 +580,7 @@ def _cone_subset(c: ConeArrays, cone: Halfspaces, tol: float) -> bool:
     )
 
 
-@kernel
+@kernel(inline=True)
 def _signed_subset(gens: np.ndarray, sign: float, cone: Halfspaces, tol: float) -> bool:
     """Whether every row of ``sign * gens`` lies in ``cone`` (within ``tol``)."""
     ge, eq = cone.inequalities, cone.equalities
@@ -585,7 +596,7 @@ def _signed_subset(gens: np.ndarray, sign: float, cone: Halfspaces, tol: float) 
     return True
 
 
-@kernel
+@kernel(inline=True)
 def _relint_point(cone: Halfspaces, x: np.ndarray, tol: float) -> bool:
     """Relative-interior membership of ``x`` in a cone given by its facets and complement."""
     n = _norm3(x)
@@ -673,8 +684,7 @@ def _meets_rows(s: MeetScratch, m: int, n_inequalities: int, tol: float) -> bool
             work[i, c] = rows[i, c]
     if _gram_schmidt(work, m, s.basis, tol) < 3:
         return True
-    ge, eq = rows[:n_inequalities], rows[n_inequalities:m]
-    return _add_crosses(s.found, 0, _ORIGIN, False, rows, m, ge, eq, tol, True) > 0
+    return _add_crosses(s.found, 0, _ORIGIN, False, rows, m, n_inequalities, tol, True) > 0
 
 
 @kernel
@@ -728,23 +738,17 @@ def _pairs_meet(
 
 
 @kernel(inline=True)
-def _push(
+def _put(
     buf: np.ndarray, j: int, counts: np.ndarray, offsets: np.ndarray, i: int, rows: np.ndarray
-) -> np.ndarray:
-    """Append ``rows`` to field ``j`` of the packed buffer ``buf`` (see :func:`_new_buffers`)
-    as cone ``i``; returns the buffer, a new larger one (every field copied) when ``buf``
-    had too few rows."""
+) -> None:
+    """Append ``rows`` to field ``j`` of the packed buffer ``buf`` (room already made) as
+    cone ``i``, element by element (no view of ``buf[j]``)."""
     count = counts[j]
-    need = count + rows.shape[0]
-    if need > buf.shape[1]:
-        grown = np.empty((buf.shape[0], max(need, 2 * buf.shape[1]), 3))
-        for f in range(buf.shape[0]):
-            _copy_rows(grown[f], 0, buf[f, : counts[f]], 1.0)
-        buf = grown
-    _copy_rows(buf[j], count, rows, 1.0)
-    counts[j] = need
-    offsets[j, i + 1] = need
-    return buf
+    for r in range(rows.shape[0]):
+        for c in range(3):
+            buf[j, count + r, c] = rows[r, c]
+    counts[j] = count + rows.shape[0]
+    offsets[j, i + 1] = counts[j]
 
 
 @kernel(inline=True)
@@ -753,12 +757,30 @@ def _pack(
 ) -> np.ndarray:
     """Append the arrays of cone ``i`` to the packed buffer of :func:`_new_buffers`;
     returns the buffer to use from now on (``buf = _pack(cone, buf, counts, offsets, i)``:
-    a new one when it grew)."""
-    buf = _push(buf, 0, counts, offsets, i, cone.rays)
-    buf = _push(buf, 1, counts, offsets, i, cone.lineality)
-    buf = _push(buf, 2, counts, offsets, i, cone.facets)
-    buf = _push(buf, 3, counts, offsets, i, cone.span)
-    return _push(buf, 4, counts, offsets, i, cone.complement)
+    a new one, every field copied, when it had too few rows for a field).
+
+    The room is checked once for all fields, so ``buf`` is rebound at most once per cone
+    (each rebinding of an array costs reference-count updates); the rows packed do not
+    depend on when the buffer grows.
+    """
+    need = max(
+        counts[0] + cone.rays.shape[0],
+        counts[1] + cone.lineality.shape[0],
+        counts[2] + cone.facets.shape[0],
+        counts[3] + cone.span.shape[0],
+        counts[4] + cone.complement.shape[0],
+    )
+    if need > buf.shape[1]:
+        grown = np.empty((buf.shape[0], max(need, 2 * buf.shape[1]), 3))
+        for f in range(buf.shape[0]):
+            _copy_rows(grown[f], 0, buf[f, : counts[f]], 1.0)
+        buf = grown
+    _put(buf, 0, counts, offsets, i, cone.rays)
+    _put(buf, 1, counts, offsets, i, cone.lineality)
+    _put(buf, 2, counts, offsets, i, cone.facets)
+    _put(buf, 3, counts, offsets, i, cone.span)
+    _put(buf, 4, counts, offsets, i, cone.complement)
+    return buf
 
 
 @kernel

@@ -55,7 +55,7 @@ def _facet_ray(q: np.ndarray, rays: np.ndarray, planar_fan: bool) -> np.ndarray:
     return r
 
 
-@kernel
+@kernel(inline=True)
 def _facet_delta(q, r, planar_fan: bool, e) -> float:
     """``Δ(F, E)``: ``arcsin(q · E)`` for a facet plane with inward unit normal ``q``; for a
     fan's boundary ray ``r`` the in-plane angle ``atan2(q · E, r · E)`` (3-vectors: array
@@ -82,10 +82,31 @@ def _facet_depth(q: np.ndarray, rays: np.ndarray, planar_fan: bool, edges: np.nd
 
 @kernel
 def _depth(facets: np.ndarray, rays: np.ndarray, planar_fan: bool, edges: np.ndarray) -> float:
-    """``min_j max_i Δ(F_j, E_i)`` over facet normals and unit edges (see :func:`cone_depth`)."""
+    """``min_j max_i Δ(F_j, E_i)`` over facet normals and unit edges (see :func:`cone_depth`).
+
+    :func:`_facet_depth` of each facet written out over 3-tuples and row indices: a
+    compiled call per facet taking array rows (views) paid atomic reference-count
+    updates per row, which cost more than the arithmetic. The products, their order
+    and the ties (the first ray of least ``|q · r|``) are those of :func:`_facet_ray`
+    and :func:`_facet_depth`.
+    """
     depth = np.inf
     for j in range(facets.shape[0]):
-        depth = min(depth, _facet_depth(facets[j], rays, planar_fan, edges))
+        qt = (facets[j, 0], facets[j, 1], facets[j, 2])
+        rt = qt
+        if rays.shape[0] > 0:
+            rt = (rays[0, 0], rays[0, 1], rays[0, 2])
+        if planar_fan:
+            best = np.inf
+            for k in range(rays.shape[0]):
+                d = abs(_dot3((rays[k, 0], rays[k, 1], rays[k, 2]), qt))
+                if d < best:
+                    best, rt = d, (rays[k, 0], rays[k, 1], rays[k, 2])
+        worst = -np.inf
+        for i in range(edges.shape[0]):
+            e = (edges[i, 0], edges[i, 1], edges[i, 2])
+            worst = max(worst, _facet_delta(qt, rt, planar_fan, e))
+        depth = min(depth, worst)
     return depth
 
 

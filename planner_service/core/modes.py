@@ -470,11 +470,12 @@ def _group_data(rows: GroupRows, max_contacts: int, tol: float) -> GroupData:
     k = codes.shape[1]
     w = _cone_work(_work_rows(3 * k))  # each cone is built in w, then packed
     raw = np.empty((3 * k, 3))
+    gens = _fit(w.gens, 2 * k)  # w.gens itself (it has >= 2 k rows): rewritten per mode
     for i in range(n):
-        gens = _fit(w.gens, 2 * k)
-        n_edges = _edge_rows_into(rows.edges, codes[i], gens)
+        code = codes[i]
+        n_edges = _edge_rows_into(rows.edges, code, gens)
         wb = _pack(_generated_cone(gens, n_edges, w, tol), wb, wc, wo, i)
-        ns, ne = _face_planes_into(rows.normal, rows.tangent, codes[i], raw)
+        ns, ne = _face_planes_into(rows.normal, rows.tangent, code, raw)
         fb = _pack(_halfspace_into(raw[:ns], raw[ns : ns + ne], w, tol), fb, fc, fo, i)
     return GroupData(codes, _packed_result(wb, wc, wo), _packed_result(fb, fc, fo))
 
