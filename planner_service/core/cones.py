@@ -1182,17 +1182,27 @@ def _projected(
     The angles themselves are numpy's (:func:`projection_angles`), taken outside the
     kernels, and made into arcs by :func:`_projection_arcs`.
     """
+    return _projected_into(generators, rows, _cone_work(_work_rows(generators.shape[0])), tol)
+
+
+@kernel
+def _projected_into(
+    generators: np.ndarray, rows: np.ndarray, w: ConeWork, tol: float
+) -> tuple[int, np.ndarray, bool]:
+    """:func:`_projected` with the projected cone built in the buffers ``w`` (a batch of
+    projections, :func:`~planner_service.core.force_choice._pending_projections`, builds
+    them one after another in one :class:`ConeWork`): the same arithmetic, so the same bits."""
     d = rows.shape[0]
     vectors = np.zeros((4, 2))
     m = generators.shape[0]
     if m == 0:
         return ZERO_KIND, vectors, False
     g = generators @ rows.T  # BLAS, as numpy's ``@``: the same bits in both tiers
-    padded = np.zeros((m, 3))
+    padded = _fit(w.gens, m)  # the raw generators of the cone built next (w.gens' role)
     for i in range(m):
-        for c in range(d):
-            padded[i, c] = g[i, c]
-    c = _cone_data(padded, tol)
+        for c in range(3):
+            padded[i, c] = g[i, c] if c < d else 0.0
+    c = _generated_cone(padded, m, w, tol)
     n_span, n_lin = c.span.shape[0], c.lineality.shape[0]
     kind = ZERO_KIND
     if n_span == 1:

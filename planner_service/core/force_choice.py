@@ -43,9 +43,11 @@ from planner_service.core.cones import (
     _arcs_contain,
     _arcs_distance,
     _arcs_middle,
-    _projected,
+    _cone_work,
+    _projected_into,
     _projection_arcs,
     _stack_pm,
+    _work_rows,
     projection_angles,
 )
 
@@ -223,6 +225,11 @@ def _pending_projections(
     kinds = np.zeros(total, np.int64)
     vectors = np.zeros((total, 4, 2))
     has_hint = np.zeros(total, np.bool_)
+    most = 0  # generator rows of the largest packed cone: the projections' buffers
+    for s in range(cone_offsets.shape[1] - 1):
+        lin = cone_offsets[1, s + 1] - cone_offsets[1, s]
+        most = max(most, 2 * lin + cone_offsets[0, s + 1] - cone_offsets[0, s])
+    w = _cone_work(_work_rows(most))
     for m in range(n):
         if status[m] != PENDING:
             continue
@@ -236,7 +243,7 @@ def _pending_projections(
                     lineality[cone_offsets[1, s] : cone_offsets[1, s + 1]],
                     rays[cone_offsets[0, s] : cone_offsets[0, s + 1]],
                 )
-                kind, vec, hint = _projected(gens, rows, tol)
+                kind, vec, hint = _projected_into(gens, rows, w, tol)
                 kinds[j + t] = kind
                 vectors[j + t] = vec
                 has_hint[j + t] = hint
