@@ -10,11 +10,15 @@ Kernels pass named structures to each other as ``typing.NamedTuple`` s of arrays
 structs. Two costs to know: numba's dispatcher types NamedTuple *arguments from
 Python* in Python (about 1 µs per structure, arrays are typed in C), so the few
 kernels called per mode from Python take arrays; and a NamedTuple passed to a
-compiled call pays an atomic reference-count update per array. Inlining
-(``inline=True``) removes the call but not those updates: a profile of a cold
+compiled call pays an atomic reference-count update per array. A profile of a cold
 cube-palm selection put ``NRT_incref``/``NRT_decref`` at about 40–60 % of the time
-inside the kernels. What helps is writing an innermost loop out over scalars or
-tuples (``cones._add_crosses``: the 81-pair meet test went from 117 to 28 µs).
+inside the kernels. Two things help: writing an innermost loop out over scalars or
+tuples (``cones._add_crosses``: the 81-pair meet test went from 117 to 28 µs), and
+inlining (``inline=True``) the inner steps that take a whole
+:class:`~planner_service.core.cones.ConeWork` (nine arrays), which removes most of
+their updates (13 ``C_m`` intersections: 29 → 18 µs). Inlining every step costs compile
+time instead; the steps a batch calls once per cone (``_generated_cone``,
+``_intersection_into``, ``_halfspace_into``) stay calls.
 
 When kernels are compiled: loading the compiled kernels costs a process about
 0.5–1 s (numba's start-up, which imports scipy.linalg, then each cached kernel), while
