@@ -158,11 +158,11 @@ def _servo(N: np.ndarray, G: np.ndarray, b: np.ndarray, rank_tol: float, eigen_t
     rn = N.shape[0]
     ng = np.empty((rn + G.shape[0], 6))  # [N; G] (numba's np.vstack costs more)
     for i in range(rn):
-        for c in range(6):
-            ng[i, c] = N[i, c]
+        for col in range(6):
+            ng[i, col] = N[i, col]
     for i in range(G.shape[0]):
-        for c in range(6):
-            ng[rn + i, c] = G[i, c]
+        for col in range(6):
+            ng[rn + i, col] = G[i, col]
     basis_n = _orthonormal_rows(N, rank_tol)
     basis_ng = _orthonormal_rows(ng, rank_tol)
     n_av = basis_ng.shape[0] - basis_n.shape[0]
