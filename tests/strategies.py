@@ -3,7 +3,8 @@
 Raw contact geometry (lists of :class:`oracles.RawContact`) drawn from grids, and
 the core's :class:`~planner_service.core.contacts.ContactSystem` built from it.
 Used by tests/test_modes.py, tests/test_margins.py and tests/test_stamping.py (and
-``exact_bits`` by the replan-cache tests), so that test modules never import each other.
+``exact_bits`` by the replan-cache tests), so that test modules never import each other;
+``derandomized`` gives the geometry tests' hypothesis settings.
 """
 
 from __future__ import annotations
@@ -12,9 +13,22 @@ import math
 
 import numpy as np
 import oracles as O
+from hypothesis import HealthCheck, Phase, settings
 from hypothesis import strategies as st
 
 from planner_service.core.contacts import ContactSystem
+
+
+def derandomized(max_examples: int) -> settings:
+    """Hypothesis settings of the geometry tests: the same examples on every run (no
+    database, no shrinking phase), no deadline (a first call may compile kernels)."""
+    return settings(
+        max_examples=max_examples,
+        derandomize=True,
+        deadline=None,
+        phases=[Phase.explicit, Phase.generate],
+        suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+    )
 
 
 def exact_bits(x):

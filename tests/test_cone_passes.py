@@ -16,19 +16,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
+from strategies import derandomized
 
 from planner_service.core.cones import TOL, _add_crosses, _cone_data
 from planner_service.core.margins import _depth, _facet_depth
 
-HYP = settings(
-    max_examples=60,
-    derandomize=True,
-    deadline=None,
-    phases=[Phase.explicit, Phase.generate],
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
-)
+HYP = derandomized(60)
 
 int_vec = st.lists(st.integers(-2, 2), min_size=3, max_size=3)
 row_list = st.lists(int_vec, min_size=0, max_size=6).map(

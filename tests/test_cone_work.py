@@ -12,8 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 import oracles as O
-from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
+from strategies import derandomized
 
 from planner_service.core.cones import (
     TOL,
@@ -28,13 +29,7 @@ from planner_service.core.cones import (
     cone_from_generators,
 )
 
-HYP = settings(
-    max_examples=25,
-    derandomize=True,
-    deadline=None,
-    phases=[Phase.explicit, Phase.generate],
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
-)
+HYP = derandomized(25)
 
 #: Rows of a workspace no cone of these tests outgrows: a cone of at most 5
 #: generators has at most 5 facets and 3 complement rows, so an intersection's ray

@@ -14,8 +14,9 @@ import math
 import numpy as np
 import oracles as O
 import pytest
-from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
+from strategies import derandomized
 
 from planner_service.core.cones import (
     angular_projection,
@@ -24,13 +25,7 @@ from planner_service.core.cones import (
     intersect_cones,
 )
 
-HYP = settings(
-    max_examples=30,
-    derandomize=True,
-    deadline=None,
-    phases=[Phase.explicit, Phase.generate],
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
-)
+HYP = derandomized(30)
 
 #: LP relative residuals below INSIDE are "in the cone", above OUTSIDE "out";
 #: samples in between are too close to the boundary to judge and not compared.

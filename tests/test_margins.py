@@ -14,21 +14,15 @@ import math
 import numpy as np
 import oracles as O
 import pytest
-from hypothesis import HealthCheck, Phase, given, settings
-from strategies import contact_group, core_system, hand_pose_st
+from hypothesis import given
+from strategies import contact_group, core_system, derandomized, hand_pose_st
 
 from planner_service.core.modes import ModeSpace
 from planner_service.core.planner import mode_table
 from planner_service.core.scene import load_scene, scene_from_dict, scene_to_dict
 from planner_service.core.wrench_stamping import ModeAnalysis
 
-HYP = settings(
-    max_examples=15,
-    derandomize=True,
-    deadline=None,
-    phases=[Phase.explicit, Phase.generate],
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
-)
+HYP = derandomized(15)
 #: Φ_g agreement between the core and the oracle (both exact up to round-off).
 PHI_TOL = 1e-7
 L = 0.15

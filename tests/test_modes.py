@@ -12,8 +12,8 @@ import math
 import numpy as np
 import oracles as O
 import pytest
-from hypothesis import HealthCheck, Phase, given, settings
-from strategies import both, contact_group, hand_pose_st, unit
+from hypothesis import given, settings
+from strategies import both, contact_group, derandomized, hand_pose_st, unit
 
 from planner_service.core.contacts import ContactSystem
 from planner_service.core.modes import (
@@ -28,13 +28,7 @@ from planner_service.core.scene import load_scene
 
 # Fixed, derandomised, bounded; no shrinking (it can take minutes on LP-heavy
 # tests; a failure still prints the generated example).
-HYP = settings(
-    max_examples=25,
-    derandomize=True,
-    deadline=None,
-    phases=[Phase.explicit, Phase.generate],
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
-)
+HYP = derandomized(25)
 
 TABLE = ["sf", "sl", "sr", "fs", "ls", "rs", "ff", "ll", "rr"]
 
