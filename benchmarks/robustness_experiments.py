@@ -333,6 +333,7 @@ def external_force(args: argparse.Namespace) -> None:
     from planner_service.core.disturbance_margin import disturbance_margin
     from sgenv.baselines import baseline_planner, run_baselines
     from sgenv.env import SharedGraspEnv
+    from sgenv.robustness import confusion_matrix
     from sgenv.tasks import load_task
 
     t0 = time.perf_counter()
@@ -356,30 +357,28 @@ def external_force(args: argparse.Namespace) -> None:
         best = baseline_planner(baseline).plan(scene, goal).best
         assert best is not None, f"{task_name}: no plan at the initial scene"
         mode = best.mode
-        confusion = {"kept_kept": 0, "kept_lost": 0, "lost_kept": 0, "lost_lost": 0}
-        for row in summary.rows:
-            fx = float(row.perturbation.get("external_force_x", 0.0))
-            fy = float(row.perturbation.get("external_force_y", 0.0))
-            size = math.hypot(fx, fy)
-            m = (
-                disturbance_margin(
-                    scene, mode, directions=[(fx, fy, 0.0)], weight_load=True, goal=goal
-                )
-                .margins[0]
-                .margin
-            )
-            predicted = m is None or size < m
-            key = ("kept" if predicted else "lost") + "_" + ("kept" if row.success else "lost")
-            confusion[key] += 1
-        agree = confusion["kept_kept"] + confusion["lost_lost"]
+        forces = [
+            (float(r.perturbation["external_force_x"]), float(r.perturbation["external_force_y"]))
+            for r in summary.rows
+        ]
+        # One program for the plan, every trial's direction (+inf: unbounded).
+        margins = disturbance_margin(
+            scene,
+            mode,
+            directions=[(fx, fy, 0.0) for fx, fy in forces],
+            weight_load=True,
+            goal=goal,
+        ).margins
+        predicted = [math.hypot(*f) < m.margin for f, m in zip(forces, margins, strict=True)]
+        confusion = confusion_matrix(predicted, [r.success for r in summary.rows])
         predictions.append(
             {
                 "task": task.name,
                 "baseline": baseline,
                 "mode": mode,
-                "predicted_successes": confusion["kept_kept"] + confusion["kept_lost"],
+                "predicted_successes": sum(predicted),
                 "confusion": confusion,
-                "agreement": agree / len(summary.rows),
+                "agreement": (confusion["tp"] + confusion["tn"]) / len(summary.rows),
             }
         )
     doc["predictions"] = predictions
@@ -402,10 +401,8 @@ def psi_newtons(args: argparse.Namespace) -> None:
     that can change mode", tested on every plan of the bundled cases: K_F Ψ against the
     smallest disturbance margin (LP, N) over --samples force directions on the object
     (its weight as a load), and Spearman's ρ between Ψ and that margin."""
-    from scipy.stats import spearmanr
-
     from planner_service.core.disturbance_margin import disturbance_margin
-    from sgenv.robustness import load_case
+    from sgenv.robustness import load_case, spearman
 
     rows = []
     for name in CASES:
@@ -435,19 +432,18 @@ def psi_newtons(args: argparse.Namespace) -> None:
                 f"  {name:28s} {e.label:26s} Ψ {r['psi']:.3f}  K_F Ψ {r['kf_psi_n']:5.2f} N  "
                 f"min margin {r['min_margin_n']:6.2f} N"
             )
-    rho = float(spearmanr([r["psi"] for r in rows], [r["min_margin_n"] for r in rows])[0])
+    rho = spearman([r["psi"] for r in rows], [r["min_margin_n"] for r in rows])
     per_case = {}
     for name in CASES:
         mine = [r for r in rows if r["case"] == name]
-        if len({r["psi"] for r in mine}) > 1:
-            per_case[name] = float(
-                spearmanr([r["psi"] for r in mine], [r["min_margin_n"] for r in mine])[0]
-            )
+        rho_case = spearman([r["psi"] for r in mine], [r["min_margin_n"] for r in mine])
+        if rho_case is not None:  # None: one Ψ for every plan of the case
+            per_case[name] = rho_case
     _write(
         "psi-newtons",
         {"directions": args.samples, "rows": rows, "spearman": rho, "spearman_per_case": per_case},
     )
-    print(f"  Spearman ρ(Ψ, min margin) over {len(rows)} plans: {rho:.2f}; per case {per_case}")
+    print(f"  Spearman ρ(Ψ, min margin) over {len(rows)} plans: {rho}; per case {per_case}")
 
 
 def plot(args: argparse.Namespace) -> None:
@@ -623,7 +619,7 @@ def tables(args: argparse.Namespace) -> None:
                 c = p["confusion"]
                 print(
                     f"| {p['task']} | {p['baseline']} ({p['mode']}) | {p['predicted_successes']}/{sum(c.values())} | "
-                    f"{c['kept_kept']} | {c['kept_lost']} | {c['lost_kept']} | {c['lost_lost']} | "
+                    f"{c['tp']} | {c['fp']} | {c['fn']} | {c['tn']} | "
                     f"{100 * p['agreement']:.1f} % |"
                 )
 
