@@ -515,6 +515,9 @@ class SharedGraspEnv(gym.Env):
         # law_of terms of its plain floats, or the Hfvc of parse_action (_law)
         self._last_key: bytes | None = None
         self._last_command: _Terms | Hfvc | None = None
+        # the law of the last plain action and the gains it was made with (_law)
+        self._last_law: Callable[[Sequence[float]], tuple[float, float, float]] | None = None
+        self._law_gains: ControlGains | None = None
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -700,6 +703,12 @@ class SharedGraspEnv(gym.Env):
             return controller.law(parse_action(action, self.sim.characteristic_length))
         R, n_af, omega, eta = fields
         key = R.tobytes() + omega.tobytes() + eta.tobytes() + bytes((n_af,))  # fixed lengths
+        if (
+            key == self._last_key
+            and controller.gains is self._law_gains
+            and self._last_law is not None
+        ):
+            return self._last_law  # its law again (a law reads the controller's filter)
         if key != self._last_key:
             plain = _in_bounds(R, n_af, omega, eta)
             if plain is None:  # out of bounds: parse_action words the error
@@ -713,9 +722,9 @@ class SharedGraspEnv(gym.Env):
             self._last_key, self._last_command = key, command
         last = self._last_command
         assert last is not None
-        if isinstance(last, Hfvc):
-            return controller.law(last)
-        return controller.law_of(*last)
+        law = controller.law(last) if isinstance(last, Hfvc) else controller.law_of(*last)
+        self._last_law, self._law_gains = law, controller.gains
+        return law
 
     def _press(self) -> dict[str, Any]:
         """Press to K_F along the grasp normal (module docstring, "Preload"); the reset info
@@ -763,16 +772,14 @@ class SharedGraspEnv(gym.Env):
         return self._steps
 
     def _held(self, state: SimState) -> bool:
-        if (
-            state.named_contacts
-        ):  # the contacts of the moment (a face that landed on the palm holds too)
+        # the forces as plain floats (SimState.loads: the contacts are not built for them)
+        named, normal, _ = state.loads()
+        if named:  # the contacts of the moment (a face that landed on the palm holds too)
             loaded = [
-                c.name.startswith("table")
-                for c in state.named_contacts
-                if c.normal_force > CONTACT_FORCE_TOLERANCE
+                name.startswith("table") for name, force in named if force > CONTACT_FORCE_TOLERANCE
             ]
             return any(loaded) and not all(loaded)
-        forces = state.contact_normal_forces
+        forces = np.array(normal)  # = state.contact_normal_forces
         n_e = self.num_environment
         return bool(
             np.any(forces[:n_e] > CONTACT_FORCE_TOLERANCE)
@@ -782,7 +789,7 @@ class SharedGraspEnv(gym.Env):
     def _observation(self, state: SimState) -> dict[str, np.ndarray]:
         # fresh float64 copies (np.array copies), in _OBS_VECTORS order; the contact
         # forces as SimState.contact_normal_forces / contact_tangential_forces, as float64
-        contacts = state.contacts
+        _, normal, tangential = state.loads()
         codes = _MODE_CODES_OF.get(state.mode)
         if codes is None:
             codes = np.array([MODE_CODES[c] for c in state.mode], dtype=np.int64)
@@ -795,12 +802,8 @@ class SharedGraspEnv(gym.Env):
             "hand_wrench": np.array(state.hand_wrench, dtype=np.float64),
             "object_pose": np.array(state.object_pose, dtype=np.float64),
             "object_twist": np.array(state.object_twist, dtype=np.float64),
-            "contact_normal_force": np.maximum(
-                np.array([c.normal_force for c in contacts], dtype=np.float64), 0.0
-            ),
-            "contact_tangential_force": np.array(
-                [c.tangential_force for c in contacts], dtype=np.float64
-            ),
+            "contact_normal_force": np.maximum(np.array(normal, dtype=np.float64), 0.0),
+            "contact_tangential_force": np.array(tangential, dtype=np.float64),
             "contact_mode": codes.copy(),
         }
 

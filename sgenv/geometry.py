@@ -247,6 +247,11 @@ class NamedContact:
     surface: int = -1
 
 
+# NamedContact's fields in field order: name, group, body, position, normal, friction,
+# distance, surface (ContactModel.detect_fields)
+_Fields = tuple[str, str, str, tuple[float, float], tuple[float, float], float, float, int]
+
+
 def _named_contact(
     name: str,
     group: str,
@@ -348,6 +353,13 @@ class ContactModel:
         self, object_pose: PoseLike, hand_pose: PoseLike, gap: float = DEFAULT_CONTACT_GAP
     ) -> tuple[NamedContact, ...]:
         """The touching features at these poses (x, y, angle in W), in mode-string order."""
+        return tuple([_named_contact(*f) for f in self.detect_fields(object_pose, hand_pose, gap)])
+
+    def detect_fields(
+        self, object_pose: PoseLike, hand_pose: PoseLike, gap: float = DEFAULT_CONTACT_GAP
+    ) -> list[_Fields]:
+        """:meth:`detect`'s contacts as tuples of :class:`NamedContact`'s fields, in field
+        order (what a measurement reads of them, without making the objects)."""
         # plain unpacking and floats (a detection per control period)
         ox, oy, oa = object_pose[:3]
         hx, hy, ha = hand_pose[:3]
@@ -359,7 +371,7 @@ class ContactModel:
             (ox + oc * ca - os_ * cb, oy + os_ * ca + oc * cb) for ca, cb in self._corner_offsets
         ]
         # the table features, already in mode-string order (_environment_features)
-        found: list[NamedContact] = []
+        found: list[_Fields] = []
         for name, k, qx, qy, nx, ny, normal, mu, corner, px, py in self._environment_features:
             if corner >= 0:
                 wx, wy = corners[corner]
@@ -367,7 +379,7 @@ class ContactModel:
                 wx, wy = ox + oc * px - os_ * py, oy + os_ * px + oc * py
             d = (wx - qx) * nx + (wy - qy) * ny
             if d <= gap:
-                found.append(_named_contact(name, ENVIRONMENT, "table", (wx, wy), normal, mu, d, k))
+                found.append((name, ENVIRONMENT, "table", (wx, wy), normal, mu, d, k))
         hand = (
             self._palm(corners, ox, oy, oc, os_, hx, hy, hc, hs, gap)
             if self.hand_kind == "palm"
@@ -375,9 +387,9 @@ class ContactModel:
         )
         if len(hand) > 1:
             order = self._order
-            hand.sort(key=lambda c: order[c.name])
+            hand.sort(key=lambda c: order[c[0]])
         found.extend(hand)
-        return tuple(found)
+        return found
 
     @functools.cached_property
     def _order(self) -> dict[str, int]:
@@ -418,7 +430,7 @@ class ContactModel:
         :func:`current_scene`)."""
         return {name: i for i, name in enumerate(self.initial_names[: self.num_environment])}
 
-    def _palm(self, corners, ox, oy, oc, os_, hx, hy, hc, hs, gap) -> list[NamedContact]:
+    def _palm(self, corners, ox, oy, oc, os_, hx, hy, hc, hs, gap) -> list[_Fields]:
         (e0x, e0y), (e1x, e1y) = self.palm_ends
         sx, sy = hx + hc * e0x - hs * e0y, hy + hs * e0x + hc * e0y  # the palm's ends in W
         tx, ty = hx + hc * e1x - hs * e1y, hy + hs * e1x + hc * e1y
@@ -431,14 +443,12 @@ class ContactModel:
         ux, uy = ux / length, uy / length
         beyond = length + EXTENT_TOLERANCE
         mu = self.hand_friction
-        on_palm: list[NamedContact] = []  # box corners on the palm's face
+        on_palm: list[_Fields] = []  # box corners on the palm's face
         for i, (cx, cy) in enumerate(corners):
             rx, ry = cx - sx, cy - sy
             d = rx * nx + ry * ny
             if -PENETRATION_LIMIT <= d <= gap and -EXTENT_TOLERANCE <= rx * ux + ry * uy <= beyond:
-                on_palm.append(
-                    _named_contact(_PALM_CORNERS[i], HAND, "palm", (cx, cy), normal, mu, d)
-                )
+                on_palm.append((_PALM_CORNERS[i], HAND, "palm", (cx, cy), normal, mu, d, -1))
         out = list(on_palm)
         a, b = self.half_size
         merge = MERGE_RADIUS + gap
@@ -446,7 +456,7 @@ class ContactModel:
         for j, (ex, ey) in enumerate(ends):  # palm ends on box faces
             merged = False
             for c in on_palm:
-                if hypot(ex - c.position[0], ey - c.position[1]) <= merge:
+                if hypot(ex - c[3][0], ey - c[3][1]) <= merge:
                     merged = True  # that corner's contact
                     break
             if merged:
@@ -459,13 +469,11 @@ class ContactModel:
                 mx, my = _FACE_OUTWARD[f]
                 inward = (-(oc * mx - os_ * my), -(os_ * mx + oc * my))
                 out.append(
-                    _named_contact(
-                        f"palm.e{j}:box.{FACE_NAMES[f]}", HAND, "palm", (ex, ey), inward, mu, d
-                    )
+                    (f"palm.e{j}:box.{FACE_NAMES[f]}", HAND, "palm", (ex, ey), inward, mu, d, -1)
                 )
         return out
 
-    def _finger(self, ox, oy, oc, os_, hx, hy, hc, hs, gap) -> list[NamedContact]:
+    def _finger(self, ox, oy, oc, os_, hx, hy, hc, hs, gap) -> list[_Fields]:
         fx0, fy0 = self.finger_centre
         fx, fy = hx + hc * fx0 - hs * fy0, hy + hs * fx0 + hc * fy0  # centre in W
         rx, ry = fx - ox, fy - oy
@@ -488,7 +496,7 @@ class ContactModel:
             nlx, nly = -_FACE_OUTWARD[f][0], -_FACE_OUTWARD[f][1]
         nx, ny = oc * nlx - os_ * nly, os_ * nlx + oc * nly
         return [
-            _named_contact(
+            (
                 name,
                 HAND,
                 "finger",
@@ -496,6 +504,7 @@ class ContactModel:
                 (nx, ny),
                 self.hand_friction,
                 dist - r,
+                -1,
             )
         ]
 

@@ -404,19 +404,58 @@ class MujocoWorld:
             self._loop_corner[g1, g2] = j
         self._loop_bad = np.zeros(4)
         self._pair_dim = model.pair_dim
-        self._dims = [3] * len(self._corners)  # pair_dim of the corners, as Python ints
+        # pair_dim of the corners, as Python ints (_dims; the compiled loop's array after
+        # one ran, read from it when Python reads it: _from_loop)
+        self._dims_now = [3] * len(self._corners)
         # whether _loop_corners hold _explicit and _dims (a compiled loop ran last)
         self._loop_synced = False
+        # whether _explicit and _dims are still to be read from _loop_corners (a compiled
+        # loop ran since Python last read them)
+        self._from_loop = False
         # the farthest point of a corner sphere from the object's centre (m)
         self._reach = math.hypot(*spec.object_size) / 2.0
         self._loop_motion[5] = self._reach
         # explicit friction of the last step per corner j: (fx, fy) on the object, W
-        self._explicit: dict[int, tuple[float, float]] = {}
+        # (_explicit; as _dims_now)
+        self._explicit_now: dict[int, tuple[float, float]] = {}
         self._push = (0.0, 0.0, 0.0)
         self._wrench = (0.0, 0.0, 0.0)  # xfrc_applied of the object: fx, fz, ty (MuJoCo)
         self._target: tuple[float, ...] = (0.0,) * 6
         self._rate = (0.0, 0.0, 0.0)
         self._last_rate = (0.0, 0.0, 0.0)
+
+    def _read_loop(self) -> None:
+        """:attr:`_explicit` and :attr:`_dims` from the compiled loop's arrays."""
+        explicit, _, dims = self._loop_corners
+        self._explicit_now = {j: (r[1], r[2]) for j, r in enumerate(explicit.tolist()) if r[0]}
+        self._dims_now = dims.tolist()
+        self._from_loop = False
+
+    @property
+    def _explicit(self) -> dict[int, tuple[float, float]]:
+        """Explicit friction of the last step per table corner j: (fx, fy) on the object, W."""
+        if self._from_loop:
+            self._read_loop()
+        return self._explicit_now
+
+    @_explicit.setter
+    def _explicit(self, value: dict[int, tuple[float, float]]) -> None:
+        if self._from_loop:
+            self._read_loop()
+        self._explicit_now = value
+
+    @property
+    def _dims(self) -> list[int]:
+        """``pair_dim`` of the table corners (1: explicit friction, 3: MuJoCo's cone)."""
+        if self._from_loop:
+            self._read_loop()
+        return self._dims_now
+
+    @_dims.setter
+    def _dims(self, value: list[int]) -> None:
+        if self._from_loop:
+            self._read_loop()
+        self._dims_now = value
 
     def build(self, object_pose: Sequence[float]) -> None:
         """Reset the data: object at ``object_pose``, hand at its start, all at rest."""
@@ -591,7 +630,7 @@ class MujocoWorld:
         """
         controller = law.controller  # type: ignore[attr-defined]
         flt = controller._filtered
-        state, explicit, previous, dims = self._loop_state, *self._loop_corners
+        state, (explicit, previous, dims) = self._loop_state, self._loop_corners
         state[:23] = (
             *reference,
             *self._rate,
@@ -606,13 +645,17 @@ class MujocoWorld:
         state[23] = 0.0
         n = len(self._corners)
         if n and not self._loop_synced:
+            current = self._explicit  # (first: it may be read from these arrays)
             explicit[:, 0] = 0.0
-            for j, (fx, fy) in self._explicit.items():
+            for j, (fx, fy) in current.items():
                 explicit[j] = (1.0, fx, fy)
             previous[:] = explicit
             dims[:] = self._dims
         self._loop_motion[7] = dt
         bad = self._loop_bad
+        packed = getattr(law, "packed", None)  # the law's terms as the loop's array, once
+        if packed is None:
+            packed = law.packed = pack_law(terms)  # type: ignore[attr-defined]
         trace = _NO_TRACE if readings is None else np.empty((steps, 3))
         done = loop(
             self._model_address,
@@ -633,7 +676,7 @@ class MujocoWorld:
             explicit,
             previous,
             self._loop_motion,
-            pack_law(terms),
+            packed,
             state,
             bad,
             trace,
@@ -651,10 +694,8 @@ class MujocoWorld:
             self._target, self._push = tuple(v[24:30]), (v[12], v[13], v[14])
         if v[19]:
             controller._filtered = [v[20], v[21], v[22]]
-        if n:
-            e = explicit.tolist()
-            self._explicit = {j: (r[1], r[2]) for j, r in enumerate(e) if r[0]}
-            self._dims = dims.tolist()
+        # the arrays hold _explicit and _dims now (read from them when Python reads them)
+        self._from_loop = n > 0
         self._loop_synced = True
         if bad[0]:
             b = bad.tolist()

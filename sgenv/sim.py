@@ -414,6 +414,13 @@ class SimState:
         contact (e.g. another corner of a tipped object touching the table).
     max_penetration : float
         Deepest penetration over all contact points (m).
+
+    Notes
+    -----
+    A state measured by :meth:`SharedGraspSim.state` builds ``contacts`` and
+    ``named_contacts`` when they are first read (:class:`_Measured`; the same values
+    and the same instance as made at once); :meth:`loads`, :attr:`realized_by_name`
+    and :attr:`mode` read the forces, names and letters without building them.
     """
 
     time: float
@@ -434,7 +441,31 @@ class SimState:
     def realized_by_name(self) -> dict[str, str]:
         """The realized mode of the contacts of the moment, ``{contact name: letter}``
         (:attr:`named_contacts`; sgenv.geometry names)."""
+        measured = self.__dict__.get("_measured")
+        if measured is not None:  # not built yet: the same names and letters
+            return {row[0]: row[1] for row in measured.rows}
         return {c.name: c.mode for c in self.named_contacts}
+
+    def loads(self) -> tuple[list[tuple[str, float]], list[float], list[float]]:
+        """The normal force of each contact of the moment, ``[(name, N)]``
+        (:attr:`named_contacts`), and the normal and tangential force of every scene
+        contact (:attr:`contacts`), as plain floats, without building the contacts of
+        a measured state (what the env reads every control period)."""
+        measured = self.__dict__.get("_measured")
+        if measured is not None:
+            return [(row[0], row[2]) for row in measured.rows], measured.normal, measured.tangential
+        contacts = self.contacts
+        return (
+            [(c.name, c.normal_force) for c in self.named_contacts],
+            [c.normal_force for c in contacts],
+            [c.tangential_force for c in contacts],
+        )
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Its fields (built first: see :class:`_Measured`), for pickle and copy."""
+        if "_measured" in self.__dict__:
+            self.__dict__["_measured"].build(self)
+        return self.__dict__
 
     @property
     def V(self) -> np.ndarray:
@@ -444,12 +475,12 @@ class SimState:
     @property
     def contact_normal_forces(self) -> np.ndarray:
         """Normal force of every scene contact, (n_contacts,)."""
-        return np.array([c.normal_force for c in self.contacts])
+        return np.array(self.loads()[1])
 
     @property
     def contact_tangential_forces(self) -> np.ndarray:
         """Tangential force (along t_L) of every scene contact, (n_contacts,)."""
-        return np.array([c.tangential_force for c in self.contacts])
+        return np.array(self.loads()[2])
 
     def as_dict(self) -> dict[str, Any]:
         """Flat dict of arrays and the mode string (e.g. for a Gymnasium observation)."""
@@ -467,6 +498,137 @@ class SimState:
             "contact_sliding_speed": np.array([c.sliding_speed for c in self.contacts]),
             "mode": self.mode,
         }
+
+
+class _Measured:
+    """What :meth:`SharedGraspSim.state` measured of the contacts, from which a state's
+    :attr:`SimState.contacts` and :attr:`SimState.named_contacts` are built when first
+    read (:class:`_BuiltOnRead`).
+
+    A control period reads only the forces, the letters and the names
+    (:meth:`SimState.loads`, :attr:`SimState.realized_by_name`, :attr:`SimState.mode`):
+    the contact states, their position and normal arrays and a separated scene
+    contact's sliding speed (numpy's products) are made only for a state whose
+    contacts are read, with the same arithmetic as when they were made at once. The
+    built state is the constructor's instance (its ``__dict__`` the fields in field
+    order; tests/test_period_fast_paths.py).
+    """
+
+    __slots__ = ("rows", "normal", "tangential", "specs", "surfaces", "hand_normals", "q")
+
+    def __init__(
+        self,
+        rows: list[tuple[Any, ...]],
+        normal: list[float],
+        tangential: list[float],
+        specs: tuple[tuple[_ContactSpec, str, str], ...],
+        surfaces: list[_Surface],
+        hand_normals: np.ndarray,
+        q: tuple[float, ...],
+    ) -> None:
+        # per contact of the moment (name, mode, normal force, tangential force, sliding
+        # speed, x, y, normal x, y, penetration, points); per scene contact the normal
+        # and tangential force; the scene contacts' features and
+        # names, the table slabs, the hand contacts' normals (in H); the joints
+        # (hx, hy, ha, hvx, hvy, hw, ox, oy, oa, ovx, ovy, ow)
+        self.rows, self.normal, self.tangential = rows, normal, tangential
+        self.specs, self.surfaces, self.hand_normals, self.q = specs, surfaces, hand_normals, q
+
+    def build(self, state: SimState) -> None:
+        """Set ``state``'s contacts and named contacts (its ``__dict__`` made again, in
+        field order, without this measurement)."""
+        hx, hy, ha, hvx, hvy, hw, ox, oy, oa, ovx, ovy, ow = self.q
+        moment = []
+        by_name: dict[str, dict[str, Any]] = {}  # the fields of the contacts of the moment
+        for name, mode, fn, ft, slide, cx, cy, nx, ny, pen, count in self.rows:
+            fields = {
+                "name": name,
+                "mode": mode,
+                "normal_force": fn,
+                "tangential_force": ft,
+                "sliding_speed": slide,
+                "position": np.array([cx, cy]),
+                "normal": np.array([nx, ny]),
+                "penetration": pen,
+                "num_points": count,
+            }
+            moment.append(_contact_state(fields))
+            by_name[name] = fields
+        # the initial scene's contacts (fixed order and length): their features' states, or
+        # separated at the feature's predicted location once it left the contact of the moment
+        contacts = []
+        for spec, spec_name, name in self.specs:
+            found = by_name.get(name)
+            if found is not None:  # that contact's state under the scene's name
+                contacts.append(_contact_state({**found, "name": spec_name}))
+                continue
+            # = _Pose2(x, y, angle).apply(spec.local) of the body that carries the feature
+            # (spec.local is a float array: np.asarray(spec.local, dtype=float) is itself)
+            x, y, angle = (hx, hy, ha) if spec.on_hand else (ox, oy, oa)
+            position = rotation(angle) @ spec.local + np.array([x, y])
+            # its nominal normal: the table's, or the hand contact's turned into W
+            normal = (
+                self.surfaces[spec.surface].normal.copy()
+                if spec.pair == "table"
+                else rotation(ha) @ self.hand_normals[spec.index]
+            )
+            (px, py), (nx, ny) = position.tolist(), normal.tolist()
+            t_l = np.array([-ny, nx])
+            # v_obj - v_other: odq[:2] + z_cross(position - oq[:2], odq[2]) minus the hand
+            # point's (or zeros), z_cross's products as floats; the dot with t_l numpy's
+            dvx, dvy = ovx + -ow * (py - oy), ovy + ow * (px - ox)
+            if spec.pair == "hand":
+                dvx, dvy = dvx - (hvx + -hw * (py - hy)), dvy - (hvy + hw * (px - hx))
+            contacts.append(
+                _contact_state(
+                    {
+                        "name": spec_name,
+                        "mode": "s",
+                        "normal_force": 0.0,
+                        "tangential_force": 0.0,
+                        "sliding_speed": float(np.array([dvx, dvy]) @ t_l),
+                        "position": position,
+                        "normal": normal,
+                        "penetration": 0.0,
+                        "num_points": 0,
+                    }
+                )
+            )
+        old = state.__dict__
+        built = {}
+        for key, value in old.items():  # the fields in field order, these two in their place
+            if key == "_measured":
+                continue
+            if key == "mode":
+                built["contacts"] = tuple(contacts)
+            built[key] = value
+        built["named_contacts"] = tuple(moment)
+        object.__setattr__(state, "__dict__", built)
+
+
+class _BuiltOnRead:
+    """A contacts field of a measured :class:`SimState`, built on first read
+    (:class:`_Measured`); a state made by its constructor holds it in its ``__dict__``,
+    which takes precedence over this (non-data) descriptor."""
+
+    def __init__(self, name: str, default: Any) -> None:
+        self.name, self.default = name, default
+
+    def __get__(self, state: SimState | None, owner: type | None = None) -> Any:
+        if state is None:  # the class's attribute: the field's default, as before
+            if self.default is _NO_DEFAULT:
+                raise AttributeError(self.name)
+            return self.default
+        measured = state.__dict__.get("_measured")
+        if measured is None:
+            raise AttributeError(self.name)
+        measured.build(state)
+        return state.__dict__[self.name]
+
+
+_NO_DEFAULT = object()
+SimState.contacts = _BuiltOnRead("contacts", _NO_DEFAULT)  # type: ignore[assignment]
+SimState.named_contacts = _BuiltOnRead("named_contacts", ())  # type: ignore[assignment]
 
 
 # ------------------------------------------------------------------ scene checking
@@ -1130,7 +1292,8 @@ class SharedGraspSim:
         return force, tan_x, tan_y, pos_x, pos_y, nrm_x, nrm_y, wsum, pen, count, unmodeled, max_pen
 
     def state(self) -> SimState:
-        """Measure the current state (after the last step)."""
+        """Measure the current state (after the last step); its contact states are built
+        when first read (:class:`_Measured`)."""
         # plain floats on this hot path (a state per control period); every formula
         # is the one of its numpy form (R(a)^T v, z_cross, dot) term for term
         hx, hy, ha, hvx, hvy, hw, ox, oy, oa, ovx, ovy, ow = self._world.joint_states()
@@ -1145,10 +1308,12 @@ class SharedGraspSim:
 
         # the contacts of the moment from the exact geometry (sgenv.geometry, MEASURE_GAP):
         # every point of the engine goes to the nearest of them on its body pair
-        named = self._contact_model.detect((ox, oy, oa), (hx, hy, ha), MEASURE_GAP)
+        # (NamedContact's fields: name, group, body, position, normal, friction, distance,
+        # surface; ContactModel.detect_fields)
+        named = self._contact_model.detect_fields((ox, oy, oa), (hx, hy, ha), MEASURE_GAP)
         # every point of a table slab or the hand goes to the nearest contact of the moment
         # on that body: per contact (body, predicted x, predicted y)
-        near = [(HAND if c.group == "hand" else c.surface, *c.position) for c in named]
+        near = [(HAND if c[1] == "hand" else c[7], *c[3]) for c in named]
         radius = self._assign_radius
         summed = self._contact_sums(near, radius, _TINY_WEIGHT) if self._contact_sums else None
         if summed is None:  # no compiled form of the world's at the moment
@@ -1157,19 +1322,19 @@ class SharedGraspSim:
             summed
         )
         hypot = math.hypot
-        moment = []
-        by_name: dict[str, dict[str, Any]] = {}  # the fields of the contacts of the moment
-        for i, c in enumerate(named):
+        rows = []  # the fields of the contacts of the moment (_Measured), by name too
+        by_name: dict[str, tuple[Any, ...]] = {}
+        for i, (name, group, _, position, normal, _, _, _) in enumerate(named):
             norm = hypot(nrm_x[i], nrm_y[i])
             if count[i] and norm > 0.0:
                 cx, cy = pos_x[i] / wsum[i], pos_y[i] / wsum[i]
                 nx, ny = nrm_x[i] / norm, nrm_y[i] / norm
             else:
-                cx, cy = float(c.position[0]), float(c.position[1])
-                nx, ny = float(c.normal[0]), float(c.normal[1])
+                cx, cy = float(position[0]), float(position[1])
+                nx, ny = float(normal[0]), float(normal[1])
             tx, ty = -ny, nx  # t_L
             dvx, dvy = ovx + -ow * (cy - oy), ovy + ow * (cx - ox)  # object point velocity
-            if c.group == "hand":  # minus the hand point's
+            if group == "hand":  # minus the hand point's
                 dvx, dvy = dvx - (hvx + -hw * (cy - hy)), dvy - (hvy + hw * (cx - hx))
             slide = dvx * tx + dvy * ty
             if force[i] <= CONTACT_FORCE_TOLERANCE:
@@ -1178,63 +1343,48 @@ class SharedGraspSim:
                 mode = "f"
             else:
                 mode = "l" if slide > 0 else "r"
-            fields = {
-                "name": c.name,
-                "mode": mode,
-                "normal_force": force[i],
-                "tangential_force": tan_x[i] * tx + tan_y[i] * ty,
-                "sliding_speed": slide,
-                "position": np.array([cx, cy]),
-                "normal": np.array([nx, ny]),
-                "penetration": pen[i],
-                "num_points": count[i],
-            }
-            moment.append(_contact_state(fields))
-            by_name[c.name] = fields
-        # the initial scene's contacts (fixed order and length): their features' states, or
-        # separated at the feature's predicted location once it left the contact of the moment
-        contacts = []
+            row = (
+                name,
+                mode,
+                force[i],
+                tan_x[i] * tx + tan_y[i] * ty,
+                slide,
+                cx,
+                cy,
+                nx,
+                ny,
+                pen[i],
+                count[i],
+            )
+            rows.append(row)
+            by_name[name] = row
+        # the initial scene's contacts (fixed order and length): their features' letters
+        # and forces, or separated once a feature left the contact of the moment
         letters: list[str] = []
-        for spec, spec_name, name in self._named_specs:
+        normal_forces: list[float] = []
+        tangential_forces: list[float] = []
+        for _, _, name in self._named_specs:
             found = by_name.get(name)
-            if found is not None:  # that contact's state under the scene's name
-                contacts.append(_contact_state({**found, "name": spec_name}))
-                letters.append(found["mode"])
-                continue
-            # = _Pose2(x, y, angle).apply(spec.local) of the body that carries the feature
-            # (spec.local is a float array: np.asarray(spec.local, dtype=float) is itself)
-            x, y, angle = (hx, hy, ha) if spec.on_hand else (ox, oy, oa)
-            position = rotation(angle) @ spec.local + np.array([x, y])
-            # its nominal normal: the table's, or the hand contact's turned into W
-            normal = (
-                self._surfaces[spec.surface].normal.copy()
-                if spec.pair == "table"
-                else rotation(ha) @ self._hand_normals[spec.index]
-            )
-            (px, py), (nx, ny) = position.tolist(), normal.tolist()
-            t_l = np.array([-ny, nx])
-            # v_obj - v_other: odq[:2] + z_cross(position - oq[:2], odq[2]) minus the hand
-            # point's (or zeros), z_cross's products as floats; the dot with t_l numpy's
-            dvx, dvy = ovx + -ow * (py - oy), ovy + ow * (px - ox)
-            if spec.pair == "hand":
-                dvx, dvy = dvx - (hvx + -hw * (py - hy)), dvy - (hvy + hw * (px - hx))
-            contacts.append(
-                _contact_state(
-                    {
-                        "name": spec_name,
-                        "mode": "s",
-                        "normal_force": 0.0,
-                        "tangential_force": 0.0,
-                        "sliding_speed": float(np.array([dvx, dvy]) @ t_l),
-                        "position": position,
-                        "normal": normal,
-                        "penetration": 0.0,
-                        "num_points": 0,
-                    }
-                )
-            )
-            letters.append("s")
-        return from_fields(  # = SimState(**fields), as _contact_state makes one
+            if found is None:
+                letters.append("s")
+                normal_forces.append(0.0)
+                tangential_forces.append(0.0)
+            else:
+                letters.append(found[1])
+                normal_forces.append(found[2])
+                tangential_forces.append(found[3])
+        measured = _Measured(
+            rows,
+            normal_forces,
+            tangential_forces,
+            self._named_specs,
+            self._surfaces,
+            self._hand_normals,
+            (hx, hy, ha, hvx, hvy, hw, ox, oy, oa, ovx, ovy, ow),
+        )
+        # = SimState(**fields), as _contact_state makes one, its contacts and named
+        # contacts built when first read (_Measured)
+        return from_fields(
             SimState,
             {
                 "time": self._steps * self.config.time_step,  # = self.time
@@ -1245,11 +1395,10 @@ class SharedGraspSim:
                 "object_pose": oq,
                 "object_velocity": odq,
                 "object_twist": object_twist,
-                "contacts": tuple(contacts),
                 "mode": "".join(letters),
                 "unmodeled_force": float(unmodeled),
                 "max_penetration": float(max_pen),
-                "named_contacts": tuple(moment),
+                "_measured": measured,
             },
         )
 

@@ -686,7 +686,8 @@ def test_compiled_contact_reading_is_the_python_one(monkeypatch):
                 state = sim.state()
                 sums = sim._contact_sums
                 monkeypatch.setattr(sim, "_contact_sums", None)  # the Python loop alone
-                assert repr(_hex(sim.state().__dict__)) == repr(_hex(state.__dict__))
+                # (__getstate__: the fields, its contacts built: sgenv.sim._Measured)
+                assert repr(_hex(sim.state().__getstate__())) == repr(_hex(state.__getstate__()))
                 monkeypatch.setattr(sim, "_contact_sums", sums)
                 pose = (*world._object_q.tolist(),)
                 hand = (*world._hand_q.tolist(),)
