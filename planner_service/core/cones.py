@@ -1095,10 +1095,35 @@ def projection_angles(vectors: np.ndarray) -> np.ndarray:
     return np.mod(np.arctan2(vectors[..., 1], vectors[..., 0]), _TWO_PI)
 
 
+#: 4π: the arc kernels' angles lie in [0, 2π], so their sums and differences lie in
+#: (-2π, 4π), where :func:`_mod_two_pi` needs no division.
+_FOUR_PI = 2.0 * _TWO_PI
+
+
+@kernel(inline=True)
+def _mod_two_pi(x: float) -> float:
+    """``x % 2π`` (the floored remainder, as Python's and numba's ``%``), the same bits,
+    without the ``fmod`` and the division ``%`` spends on the arc kernels' angles.
+
+    ``%`` takes ``r = fmod(x, 2π)``, exact, and adds 2π when ``r`` is non-zero and
+    negative. On (0, 2π) ``r`` is ``x``; on [2π, 4π) it is ``x - 2π``, which the
+    subtraction gives exactly (Sterbenz: ``2π <= x <= 2·2π``); on (-2π, 0) ``r`` is ``x``
+    and the result ``x + 2π``, the same one rounding. Anything else (zeros, whose sign
+    ``%`` sets; far angles; ±∞, NaN) takes ``%`` itself.
+    """
+    if 0.0 < x < _TWO_PI:
+        return x
+    if _TWO_PI <= x < _FOUR_PI:
+        return x - _TWO_PI
+    if -_TWO_PI < x < 0.0:
+        return x + _TWO_PI
+    return x % _TWO_PI
+
+
 @kernel(inline=True)
 def _circular_distance(a: float, b: float) -> float:
     """Angle between the directions at angles ``a`` and ``b`` (in [0, π])."""
-    d = abs(a - b) % _TWO_PI
+    d = _mod_two_pi(abs(a - b))
     return min(d, _TWO_PI - d)
 
 
@@ -1107,15 +1132,43 @@ def circular_distance(a: float, b: float) -> float:
     return float(_circular_distance(float(a), float(b)))
 
 
+# The arc kernels come in two forms: on whole arrays (``_arcs_contain``, what
+# :class:`AngularSet` calls), and on the rows ``lo:hi`` of packed arrays
+# (``_arcs_contain_rows``), which the choice of force's loops call many times per mode
+# (:mod:`planner_service.core.force_choice`): a slice in those loops would cost each
+# candidate angle reference-count updates, index bounds cost nothing. The array forms
+# call the row forms, so each formula has one implementation.
+@kernel(inline=True)
+def _arcs_contain_rows(arcs: np.ndarray, lo: int, hi: int, angle: float, tol: float) -> bool:
+    """:func:`_arcs_contain` of the arcs ``arcs[lo:hi]``."""
+    for i in range(lo, hi):
+        d = _mod_two_pi(angle - arcs[i, 0])
+        if d <= arcs[i, 1] + tol or d >= _TWO_PI - tol:
+            return True
+    return False
+
+
 @kernel(inline=True)
 def _arcs_contain(arcs: np.ndarray, angle: float, tol: float) -> bool:
     """Whether the direction at ``angle`` lies on one of the closed arcs (rows ``start,
     width``), within ``tol``."""
-    for i in range(arcs.shape[0]):
-        d = (angle - arcs[i, 0]) % _TWO_PI
-        if d <= arcs[i, 1] + tol or d >= _TWO_PI - tol:
-            return True
-    return False
+    return _arcs_contain_rows(arcs, 0, arcs.shape[0], angle, tol)
+
+
+@kernel(inline=True)
+def _arcs_boundary_into(
+    arcs: np.ndarray, lo: int, hi: int, kind: int, out: np.ndarray, k: int
+) -> int:
+    """:func:`_arcs_boundary` of the arcs ``arcs[lo:hi]`` written to ``out[k:]``
+    (``2 (hi - lo)`` entries at most); returns the end."""
+    if kind != PLANE_KIND:
+        for i in range(lo, hi):
+            out[k] = arcs[i, 0]
+            k += 1
+            if arcs[i, 1] > 0:
+                out[k] = _mod_two_pi(arcs[i, 0] + arcs[i, 1])
+                k += 1
+    return k
 
 
 @kernel
@@ -1123,31 +1176,39 @@ def _arcs_boundary(arcs: np.ndarray, kind: int) -> np.ndarray:
     """Arc end angles: each start, then its end when the arc is wider than a point
     (none for the whole plane)."""
     out = np.empty(2 * arcs.shape[0])
-    k = 0
-    if kind != PLANE_KIND:
-        for i in range(arcs.shape[0]):
-            out[k] = arcs[i, 0]
-            k += 1
-            if arcs[i, 1] > 0:
-                out[k] = (arcs[i, 0] + arcs[i, 1]) % _TWO_PI
-                k += 1
-    return out[:k]
+    return out[: _arcs_boundary_into(arcs, 0, arcs.shape[0], kind, out, 0)]
+
+
+@kernel(inline=True)
+def _arcs_distance_rows(
+    arcs: np.ndarray,
+    lo: int,
+    hi: int,
+    ends: np.ndarray,
+    end_lo: int,
+    end_hi: int,
+    angle: float,
+    tol: float,
+) -> float:
+    """:func:`_arcs_distance` of the arcs ``arcs[lo:hi]`` with their ends
+    ``ends[end_lo:end_hi]``."""
+    if hi <= lo:
+        return np.inf
+    if _arcs_contain_rows(arcs, lo, hi, angle, tol):
+        return 0.0
+    best = np.inf
+    for i in range(end_lo, end_hi):
+        d = _circular_distance(angle, ends[i])
+        if d < best:
+            best = d
+    return best
 
 
 @kernel(inline=True)
 def _arcs_distance(arcs: np.ndarray, ends: np.ndarray, angle: float, tol: float) -> float:
     """Angle from the direction ``angle`` to the arcs (0 on them; +∞ if there are none):
     the nearest of their ``ends`` (:func:`_arcs_boundary`)."""
-    if arcs.shape[0] == 0:
-        return np.inf
-    if _arcs_contain(arcs, angle, tol):
-        return 0.0
-    best = np.inf
-    for i in range(ends.shape[0]):
-        d = _circular_distance(angle, ends[i])
-        if d < best:
-            best = d
-    return best
+    return _arcs_distance_rows(arcs, 0, arcs.shape[0], ends, 0, ends.shape[0], angle, tol)
 
 
 @kernel
@@ -1225,38 +1286,46 @@ def _projected_into(
     return kind, vectors, np.sqrt(np.dot(total, total)) > tol
 
 
-@kernel
-def _projection_arcs(kind: int, angles: np.ndarray) -> np.ndarray:
-    """The arcs (rows ``start, width``) of a projected cone of ``kind`` from the angles of
-    its :func:`_projected` vectors."""
+@kernel(inline=True)
+def _projection_arcs_into(kind: int, angles: np.ndarray, out: np.ndarray, lo: int) -> int:
+    """:func:`_projection_arcs` written to the rows ``out[lo:]`` (two at most); returns
+    how many."""
     if kind == ZERO_KIND:
-        return np.zeros((0, 2))
-    out = np.zeros((2, 2))
+        return 0
     if kind == RAY_KIND:
-        out[0, 0] = angles[0]
-        return out[:1]
+        out[lo, 0], out[lo, 1] = angles[0], 0.0
+        return 1
     if kind == LINE_KIND:  # both directions, in increasing angle
         a = angles[2]
         b = (a + np.pi) % _TWO_PI
         if a <= b:
-            out[0, 0], out[1, 0] = a, b
+            out[lo, 0], out[lo + 1, 0] = a, b
         else:
-            out[0, 0], out[1, 0] = b, a
-        return out
+            out[lo, 0], out[lo + 1, 0] = b, a
+        out[lo, 1], out[lo + 1, 1] = 0.0, 0.0
+        return 2
     if kind == FAN_KIND:  # from the ray the other is less than π counter-clockwise of
         a1, a2 = angles[0], angles[1]
         if (a2 - a1) % _TWO_PI < np.pi:
-            out[0, 0], out[0, 1] = a1, (a2 - a1) % _TWO_PI
+            out[lo, 0], out[lo, 1] = a1, (a2 - a1) % _TWO_PI
         else:
-            out[0, 0], out[0, 1] = a2, (a1 - a2) % _TWO_PI
-        return out[:1]
+            out[lo, 0], out[lo, 1] = a2, (a1 - a2) % _TWO_PI
+        return 1
     if kind == HALF_PLANE_KIND:  # from the line direction the ray is less than π from
         a = angles[2]
-        out[0, 0] = a if (angles[0] - a) % _TWO_PI < np.pi else (a + np.pi) % _TWO_PI
-        out[0, 1] = np.pi
-        return out[:1]
-    out[0, 1] = _TWO_PI  # the plane
-    return out[:1]
+        out[lo, 0] = a if (angles[0] - a) % _TWO_PI < np.pi else (a + np.pi) % _TWO_PI
+        out[lo, 1] = np.pi
+        return 1
+    out[lo, 0], out[lo, 1] = 0.0, _TWO_PI  # the plane
+    return 1
+
+
+@kernel
+def _projection_arcs(kind: int, angles: np.ndarray) -> np.ndarray:
+    """The arcs (rows ``start, width``) of a projected cone of ``kind`` from the angles of
+    its :func:`_projected` vectors."""
+    out = np.empty((2, 2))
+    return out[: _projection_arcs_into(kind, angles, out, 0)]
 
 
 @dataclass(frozen=True)

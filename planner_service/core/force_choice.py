@@ -26,6 +26,13 @@ The per-set kernels (:func:`_choose`, :func:`_margin` here, the arc kernels of
 (:func:`~planner_service.core.wrench_stamping.choose_force_direction`,
 :func:`~planner_service.core.wrench_stamping.control_margin`,
 :class:`~planner_service.core.cones.AngularSet`), so each formula has one implementation.
+
+Speed, with the same bits: pass 1 makes a projection once per cone and force rows
+(pending modes of one family often share ``R_a`` bit for bit and each other as
+competitors: :func:`_projected_before`); pass 3 builds every mode's arcs in buffers
+kept across modes, scores only the candidates on the goal's arcs, and stops a
+candidate's margin at the first set that keeps it from replacing the best
+(:func:`_consider`). tests/test_K_choice_pruning.py checks both against the plain ways.
 """
 
 from __future__ import annotations
@@ -40,13 +47,15 @@ from planner_service.core.batch import F_INDISTINGUISHABLE, PENDING, SOLUTION
 from planner_service.core.cones import (
     ZERO_KIND,
     _arcs_boundary,
-    _arcs_contain,
-    _arcs_distance,
+    _arcs_boundary_into,
+    _arcs_contain_rows,
+    _arcs_distance_rows,
     _arcs_middle,
     _cone_work,
+    _copy_rows,
+    _mod_two_pi,
     _projected_into,
-    _projection_arcs,
-    _stack_pm,
+    _projection_arcs_into,
     _work_rows,
     projection_angles,
 )
@@ -79,11 +88,36 @@ def _boundaries(
     ends = np.empty(2 * arcs.shape[0])
     end_offsets = np.zeros(n + 1, np.int64)
     for i in range(n):
-        b = _arcs_boundary(arcs[offsets[i] : offsets[i + 1]], kinds[i])
-        lo = end_offsets[i]
-        ends[lo : lo + b.shape[0]] = b
-        end_offsets[i + 1] = lo + b.shape[0]
+        end_offsets[i + 1] = _arcs_boundary_into(
+            arcs, offsets[i], offsets[i + 1], kinds[i], ends, end_offsets[i]
+        )
     return ends[: end_offsets[n]], end_offsets
+
+
+@kernel(inline=True)
+def _margin_rows(
+    angle: float,
+    arcs: np.ndarray,
+    offsets: np.ndarray,
+    ends: np.ndarray,
+    end_offsets: np.ndarray,
+    n_sets: int,
+    tol: float,
+    floor: float,
+) -> float:
+    """:func:`_margin` over the first ``n_sets`` sets, stopping at the first set within
+    ``floor`` of ``angle``: the result is Φ_c when it is above ``floor``, else some
+    distance ``<= floor`` that Φ_c does not exceed either (``floor = -∞``: always Φ_c)."""
+    best = np.inf
+    for i in range(n_sets):
+        d = _arcs_distance_rows(
+            arcs, offsets[i], offsets[i + 1], ends, end_offsets[i], end_offsets[i + 1], angle, tol
+        )
+        if d < best:
+            best = d
+            if best <= floor:
+                break
+    return best
 
 
 @kernel(inline=True)
@@ -98,35 +132,33 @@ def _margin(
     """Φ_c of the direction at ``angle``: its angle to the nearest of the angular sets
     ``arcs[offsets[i]:offsets[i + 1]]`` with their ends (:func:`_boundaries`); +∞ when
     all are empty."""
-    best = np.inf
-    for i in range(offsets.shape[0] - 1):
-        lo, hi = offsets[i], offsets[i + 1]
-        if hi > lo:
-            d = _arcs_distance(arcs[lo:hi], ends[end_offsets[i] : end_offsets[i + 1]], angle, tol)
-            if d < best:
-                best = d
-    return best
+    return _margin_rows(angle, arcs, offsets, ends, end_offsets, offsets.shape[0] - 1, tol, -np.inf)
 
 
 @kernel(inline=True)
 def _consider(
     theta: float,
-    goal_arcs: np.ndarray,
     arcs: np.ndarray,
     offsets: np.ndarray,
     ends: np.ndarray,
     end_offsets: np.ndarray,
+    n_sets: int,
     tol: float,
     angle_tol: float,
     found: bool,
     best_angle: float,
     best_margin: float,
 ) -> tuple[bool, float, float]:
-    """One candidate angle of :func:`_choose`: the new best (found, angle, margin)."""
-    if not _arcs_contain(goal_arcs, theta, tol):
-        return found, best_angle, best_margin
-    margin = _margin(theta, arcs, offsets, ends, end_offsets, tol)
-    if not found or margin > best_margin + angle_tol:
+    """One candidate angle of :func:`_choose`, already known to be in the goal's arcs:
+    the new best (found, angle, margin).
+
+    A later candidate replaces the best only with a margin above ``best_margin +
+    angle_tol``, so its margin is needed only when it is above that: :func:`_margin_rows`
+    stops at the first set within it (most candidates, once a good one is found), and
+    then the candidate is passed over, as its full margin would have it."""
+    floor = best_margin + angle_tol if found else -np.inf
+    margin = _margin_rows(theta, arcs, offsets, ends, end_offsets, n_sets, tol, floor)
+    if not found or margin > floor:
         return True, theta, margin
     return found, best_angle, best_margin
 
@@ -153,40 +185,79 @@ def _choose(
     order: the goal's arc ends, then for each pair ``i <= j`` of the others' ends the
     two midpoints; a later candidate wins only by more than ``angle_tol``. In R^1 the
     candidates are the two directions 0 and π. Not found: every goal direction is
-    within ``angle_tol`` of another set.
+    within ``angle_tol`` of another set. (:func:`_choose_rows` on whole arrays.)
     """
     if offsets[-1] == 0:  # no other set has a direction
         return True, _arcs_middle(goal_arcs, goal_kind, dimension, hint, has_hint), np.inf
     ends, end_offsets = _boundaries(arcs, offsets, kinds)
+    goal_ends = _arcs_boundary(goal_arcs, goal_kind)
+    return _choose_rows(
+        goal_arcs, goal_arcs.shape[0], goal_kind, goal_ends, goal_ends.shape[0],
+        dimension, hint, has_hint, arcs, offsets, ends, end_offsets, offsets.shape[0] - 1,
+        tol, angle_tol,
+    )  # fmt: skip
+
+
+@kernel
+def _choose_rows(
+    goal_arcs: np.ndarray,
+    n_goal: int,
+    goal_kind: int,
+    goal_ends: np.ndarray,
+    n_goal_ends: int,
+    dimension: int,
+    hint: float,
+    has_hint: bool,
+    arcs: np.ndarray,
+    offsets: np.ndarray,
+    ends: np.ndarray,
+    end_offsets: np.ndarray,
+    n_sets: int,
+    tol: float,
+    angle_tol: float,
+) -> tuple[bool, float, float]:
+    """:func:`_choose` on buffers: the goal's arcs ``goal_arcs[:n_goal]`` and ends
+    ``goal_ends[:n_goal_ends]``, the first ``n_sets`` other sets with their ends
+    (:func:`_boundaries`, ``offsets`` and ``end_offsets`` of ``n_sets + 1`` entries).
+
+    The same candidates in the same order as there; each is first tested against the
+    goal's arcs (most midpoints miss a ray or a narrow fan), then scored
+    (:func:`_consider`)."""
+    if offsets[n_sets] == 0:  # no other set has a direction
+        return True, _arcs_middle(goal_arcs[:n_goal], goal_kind, dimension, hint, has_hint), np.inf
     found, best_angle, best_margin = False, 0.0, 0.0
     if dimension == 1:
         for theta in (0.0, math.pi):
-            found, best_angle, best_margin = _consider(
-                theta, goal_arcs, arcs, offsets, ends, end_offsets, tol, angle_tol,
-                found, best_angle, best_margin,
-            )  # fmt: skip
+            if _arcs_contain_rows(goal_arcs, 0, n_goal, theta, tol):
+                found, best_angle, best_margin = _consider(
+                    theta, arcs, offsets, ends, end_offsets, n_sets, tol, angle_tol,
+                    found, best_angle, best_margin,
+                )  # fmt: skip
     else:
-        goal_ends = _arcs_boundary(goal_arcs, goal_kind)
-        k = ends.shape[0]
-        if goal_ends.shape[0] == 0 and k == 0:  # goal and others are whole planes
-            theta = _arcs_middle(goal_arcs, goal_kind, dimension, hint, has_hint)
-            found, best_angle, best_margin = _consider(
-                theta, goal_arcs, arcs, offsets, ends, end_offsets, tol, angle_tol,
-                found, best_angle, best_margin,
-            )  # fmt: skip
-        for t in range(goal_ends.shape[0]):
-            found, best_angle, best_margin = _consider(
-                goal_ends[t], goal_arcs, arcs, offsets, ends, end_offsets, tol, angle_tol,
-                found, best_angle, best_margin,
-            )  # fmt: skip
+        k = end_offsets[n_sets]
+        if n_goal_ends == 0 and k == 0:  # goal and others are whole planes
+            theta = _arcs_middle(goal_arcs[:n_goal], goal_kind, dimension, hint, has_hint)
+            if _arcs_contain_rows(goal_arcs, 0, n_goal, theta, tol):
+                found, best_angle, best_margin = _consider(
+                    theta, arcs, offsets, ends, end_offsets, n_sets, tol, angle_tol,
+                    found, best_angle, best_margin,
+                )  # fmt: skip
+        for t in range(n_goal_ends):
+            theta = goal_ends[t]
+            if _arcs_contain_rows(goal_arcs, 0, n_goal, theta, tol):
+                found, best_angle, best_margin = _consider(
+                    theta, arcs, offsets, ends, end_offsets, n_sets, tol, angle_tol,
+                    found, best_angle, best_margin,
+                )  # fmt: skip
         for i in range(k):
             for j in range(i, k):
                 mid = 0.5 * (ends[i] + ends[j])
-                for theta in (mid % (2 * math.pi), (mid + math.pi) % (2 * math.pi)):
-                    found, best_angle, best_margin = _consider(
-                        theta, goal_arcs, arcs, offsets, ends, end_offsets, tol, angle_tol,
-                        found, best_angle, best_margin,
-                    )  # fmt: skip
+                for theta in (_mod_two_pi(mid), _mod_two_pi(mid + math.pi)):
+                    if _arcs_contain_rows(goal_arcs, 0, n_goal, theta, tol):
+                        found, best_angle, best_margin = _consider(
+                            theta, arcs, offsets, ends, end_offsets, n_sets, tol, angle_tol,
+                            found, best_angle, best_margin,
+                        )  # fmt: skip
     if not found or best_margin <= angle_tol:
         return False, best_angle, best_margin
     return True, best_angle, best_margin
@@ -230,6 +301,8 @@ def _pending_projections(
         lin = cone_offsets[1, s + 1] - cone_offsets[1, s]
         most = max(most, 2 * lin + cone_offsets[0, s + 1] - cone_offsets[0, s])
     w = _cone_work(_work_rows(most))
+    gens = np.empty((most, 3))  # each cone's canonical generators (+lin, -lin, rays)
+    done = np.zeros(total, np.bool_)  # projections made (those after a {0} goal are not)
     for m in range(n):
         if status[m] != PENDING:
             continue
@@ -237,19 +310,76 @@ def _pending_projections(
         j = offsets[m]
         for t in range(offsets[m + 1] - offsets[m]):
             q = m if t == 0 else compatible[compatible_offsets[m] + t - 1]
-            s = slot[q]
-            if s >= 0:
-                gens = _stack_pm(
-                    lineality[cone_offsets[1, s] : cone_offsets[1, s + 1]],
+            src = _projected_before(
+                status, n_av, r_a, compatible, compatible_offsets, offsets, done, m, q
+            )
+            if src >= 0:
+                kinds[j + t] = kinds[src]
+                vectors[j + t] = vectors[src]
+                has_hint[j + t] = has_hint[src]
+            elif slot[q] >= 0:
+                s = slot[q]
+                lin = lineality[cone_offsets[1, s] : cone_offsets[1, s + 1]]
+                count = _copy_rows(
+                    gens,
+                    _copy_rows(gens, _copy_rows(gens, 0, lin, 1.0), lin, -1.0),
                     rays[cone_offsets[0, s] : cone_offsets[0, s + 1]],
-                )
-                kind, vec, hint = _projected_into(gens, rows, w, tol)
+                    1.0,
+                )  # _stack_pm's rows, in place
+                kind, vec, hint = _projected_into(gens[:count], rows, w, tol)
                 kinds[j + t] = kind
                 vectors[j + t] = vec
                 has_hint[j + t] = hint
+            done[j + t] = True
             if t == 0 and kinds[j] == ZERO_KIND:
                 break  # the goal's wrenches have no force-controlled component
     return offsets, kinds, vectors, has_hint
+
+
+@kernel(inline=True)
+def _same_bits(a: float, b: float) -> bool:
+    """Whether two floats are the same bits (``==`` but telling 0.0 from -0.0; NaN never)."""
+    return a == b and math.copysign(1.0, a) == math.copysign(1.0, b)
+
+
+@kernel(inline=True)
+def _projected_before(
+    status: np.ndarray,
+    n_av: np.ndarray,
+    r_a: np.ndarray,
+    compatible: np.ndarray,
+    compatible_offsets: np.ndarray,
+    offsets: np.ndarray,
+    done: np.ndarray,
+    m: int,
+    q: int,
+) -> int:
+    """The index of a projection of mode ``q``'s cone already made by
+    :func:`_pending_projections` for an earlier pending mode whose force rows are the
+    same bits as mode ``m``'s; -1 if none.
+
+    A projection is a function of the cone and the rows alone (its buffers are
+    overwritten before they are read), so it is the same bits when made again. Modes of
+    one contact-mode family often share ``R_a``, and each other as competitors: on the
+    rough and narrow palm scenes three of the five pending modes project the same five
+    cones by the same rows."""
+    d = 3 - n_av[m]
+    for p in range(m):
+        if status[p] != PENDING or n_av[p] != n_av[m]:
+            continue
+        same = True
+        for r in range(d):
+            for c in range(3):
+                if not _same_bits(r_a[p, r, c], r_a[m, r, c]):
+                    same = False
+        if not same:
+            continue
+        for t in range(offsets[p + 1] - offsets[p]):
+            if done[offsets[p] + t] and q == (
+                p if t == 0 else compatible[compatible_offsets[p] + t - 1]
+            ):
+                return offsets[p] + t
+    return -1
 
 
 @kernel
@@ -270,6 +400,16 @@ def _choose_pending(
     out_status = np.full(n, NOT_CHOSEN, np.int8)
     out_angle = np.full(n, np.nan)
     out_phi = np.zeros(n)
+    most = 0  # other sets of the mode with the most: the buffers' size
+    for m in range(n):
+        if status[m] == PENDING:
+            most = max(most, offsets[m + 1] - offsets[m] - 1)
+    # At most two arcs per set and two ends per arc; the goal's after the others'.
+    arcs = np.empty((2 * most + 2, 2))
+    ends = np.empty(4 * most + 4)
+    goal, goal_ends = arcs[2 * most :], ends[4 * most :]
+    both_offsets = np.zeros((2, most + 1), np.int64)
+    arc_offsets, end_offsets = both_offsets[0], both_offsets[1]
     for m in range(n):
         if status[m] != PENDING:
             continue
@@ -284,25 +424,20 @@ def _choose_pending(
                 out_phi[m] = np.inf
             continue
         n_others = offsets[m + 1] - j - 1
-        arcs = np.zeros((2 * n_others, 2))
-        arc_offsets = np.zeros(n_others + 1, np.int64)
         for t in range(n_others):
-            a = _projection_arcs(kinds[j + 1 + t], angles[j + 1 + t])
+            q = j + 1 + t
             lo = arc_offsets[t]
-            arcs[lo : lo + a.shape[0]] = a
-            arc_offsets[t + 1] = lo + a.shape[0]
-        found, angle, phi_c = _choose(
-            _projection_arcs(kinds[j], angles[j]),
-            kinds[j],
-            3 - n_av[m],
-            angles[j, 3],
-            has_hint[j],
-            arcs,
-            arc_offsets,
-            kinds[j + 1 : offsets[m + 1]],
-            tol,
-            angle_tol,
-        )
+            arc_offsets[t + 1] = lo + _projection_arcs_into(kinds[q], angles[q], arcs, lo)
+            end_offsets[t + 1] = _arcs_boundary_into(
+                arcs, lo, arc_offsets[t + 1], kinds[q], ends, end_offsets[t]
+            )
+        n_goal = _projection_arcs_into(kinds[j], angles[j], goal, 0)
+        found, angle, phi_c = _choose_rows(
+            goal, n_goal, kinds[j], goal_ends,
+            _arcs_boundary_into(goal, 0, n_goal, kinds[j], goal_ends, 0),
+            3 - n_av[m], angles[j, 3], has_hint[j],
+            arcs, arc_offsets, ends, end_offsets, n_others, tol, angle_tol,
+        )  # fmt: skip
         if found:
             out_status[m] = SOLUTION
             out_angle[m] = angle
