@@ -133,7 +133,9 @@ def planner_description(planner: Planner) -> str:
     return type(planner).__name__
 
 
-def ask(planner: Planner, request: PlanRequest, timeout: float | None = None) -> PlanReply:
+def ask(
+    planner: Planner, request: PlanRequest, timeout: float | None = None, *, plain: bool = False
+) -> PlanReply:
     """One :class:`PlanRequest` in, one :class:`PlanReply` out, from any :class:`Planner`.
 
     The loop logs the request and the reply of every period, so it speaks messages:
@@ -141,10 +143,12 @@ def ask(planner: Planner, request: PlanRequest, timeout: float | None = None) ->
     validated reply, within ``timeout`` s); any other planner (``LocalPlanner``) plans
     on the request's scene, goal and options as the server does, and its reply is
     built here (its ``candidates`` when first read; ``timeout`` is ignored: in process
-    the lockstep simulation waits).
+    the lockstep simulation waits). ``plain``: the request holds JSON types only (as
+    :meth:`PlannerInTheLoop.plan_moment`'s, made by ``scene_to_dict``), which makes
+    encoding it cheaper (the same bytes; ``PlannerClient.request``).
     """
     if isinstance(planner, PlannerClient):
-        reply = planner.request("plan", request, PlanReply, timeout=timeout)
+        reply = planner.request("plan", request, PlanReply, timeout=timeout, plain=plain)
         assert isinstance(reply, PlanReply)
         return reply
     scene = scene_from_dict(request.scene, source="request.scene")
@@ -609,7 +613,8 @@ class PlannerInTheLoop(gym.Wrapper):
             options=options,
         )
         t0 = time.perf_counter_ns()
-        reply = ask(self.planner, request, timeout=self.planner_deadline_s)
+        # scene_to_dict gives lists, str keys and floats (options: strings): JSON types
+        reply = ask(self.planner, request, timeout=self.planner_deadline_s, plain=True)
         ms = (time.perf_counter_ns() - t0) / NS_PER_MS
         return request, reply, ms, current
 
@@ -746,20 +751,22 @@ class PlannerInTheLoop(gym.Wrapper):
                 self._held, self._age = (action, plan), 0
         self._age += 1
         self._period += 1
-        hand_start = _state(self.base).hand_pose.copy()
+        # the hand's pose before the period, for the pose estimate (pose_source "hand")
+        hand_start = None if self.estimator is None else _state(self.base).hand_pose.copy()
         plan_now = self._announced
         obs, reward, terminated, truncated, info = self.env.step(action)
         info = dict(info)
         state = _state(self.base)
         if self.estimator is not None:
             by_name = plan_now.get("planned_by_name") if plan_now else None
+            assert hand_start is not None
             self.estimator.update(by_name, hand_start, state.hand_pose)
         estimate = self.object_pose()
         err_m, err_rad = pose_error(estimate, state.object_pose)
         info.update(
             {
                 "pose_source": self.pose_source,
-                "object_pose_estimate": [float(v) for v in estimate],
+                "object_pose_estimate": estimate.tolist(),  # Python floats, as float(v)
                 "pose_error_m": err_m,
                 "pose_error_rad": err_rad,
             }

@@ -404,16 +404,25 @@ class PlannerClient:
 
     # ------------------------------------------------------------- transport
     def request(
-        self, suffix: str, msg: Message | None, expected: type[M], *, timeout: float | None = None
+        self,
+        suffix: str,
+        msg: Message | None,
+        expected: type[M],
+        *,
+        timeout: float | None = None,
+        plain: bool = False,
     ) -> M:
         """Send ``msg`` to ``<key>/<suffix>`` and return the validated reply.
 
         The low-level call behind :meth:`plan`, :meth:`modes` and :meth:`health`
         (also usable with raw, deliberately malformed bytes via :meth:`request_raw`).
         ``timeout`` (s) overrides the client's for this request (e.g. a control
-        period's deadline in a control loop).
+        period's deadline in a control loop). ``plain``: the caller guarantees that
+        ``msg`` holds JSON types only (lists, not tuples; e.g. ``scene_to_dict`` output),
+        which makes encoding it cheaper (:func:`~planner_service.service.messages.encode`;
+        the same bytes, and the same check of the message).
         """
-        payload = None if msg is None else encode(msg)
+        payload = None if msg is None else encode(msg, plain=plain)
         if payload is not None and len(payload) > MAX_PAYLOAD_BYTES:
             raise MessageError(
                 "payload",
@@ -542,13 +551,14 @@ class PlannerClient:
         )
 
     def _unpack(self, reply: zenoh.Reply, expected: type[M], selector: str, timeout: float) -> M:
-        where = f"{selector} at {', '.join(self.endpoints)}"
         sample = reply.ok
         if sample is not None:
             try:  # replies come from encode(), which cannot repeat a key: skip that check
                 return decode(sample.payload.to_bytes(), expected, reject_duplicate_keys=False)
             except MessageError as exc:
+                where = f"{selector} at {', '.join(self.endpoints)}"
                 raise PlannerServiceError(f"planner {where}: invalid reply: {exc}") from None
+        where = f"{selector} at {', '.join(self.endpoints)}"  # only on the way to an error
         err = reply.err
         data = err.payload.to_bytes() if err is not None else b""
         try:

@@ -893,13 +893,34 @@ def decode(
                 raise ValueError("a mode with other letters: use the exact path")
         if reject_duplicate_keys and _may_repeat_keys(payload, doc):
             parse_json(payload, reject_duplicate_keys=True)  # raises on a repeated key
-        return _build(_BY_WIRE[type(wire)], doc)
+        msg = _build(_BY_WIRE[type(wire)], doc)
+        scene = getattr(wire, "scene", None)
+        if type(scene) is SceneDoc:  # checked already: see checked_scene_doc
+            object.__setattr__(msg, _SCENE_DOC, scene)
+        return msg
     except MessageError:
         raise
     except Exception:  # anything at all: find and name the problem on the exact path
         pass
     data = parse_json(payload, reject_duplicate_keys=reject_duplicate_keys)
     return _check_data(data, types, expected is not None)
+
+
+# The attribute under which a request decoded from bytes keeps its scene's checked
+# :class:`SceneDoc` (the fast path's own, not a field): see :func:`checked_scene_doc`.
+_SCENE_DOC = "_checked_scene_doc"
+
+
+def checked_scene_doc(msg: Message) -> SceneDoc | None:
+    """The checked :class:`SceneDoc` of a request's ``scene`` when ``msg`` was decoded
+    from bytes by :func:`decode` (else None).
+
+    It is the document ``scene_doc(msg.scene)`` would return (``msg.scene`` is its
+    ``msgspec.to_builtins``, and a checked document converts back to an equal one),
+    so the server builds the scene from it without checking the dict a second time.
+    """
+    doc = msg.__dict__.get(_SCENE_DOC)
+    return doc if type(doc) is SceneDoc else None
 
 
 _JSON_ENCODER = msgspec.json.Encoder()
@@ -1062,6 +1083,7 @@ __all__ = [
     "RejectedRequest",
     "SceneDoc",
     "Wire",
+    "checked_scene_doc",
     "decode",
     "encode",
     "json_schema",

@@ -106,6 +106,8 @@ from planner_service.service.messages import (
     PlanReply,
     PlanRequest,
     RejectedRequest,
+    SceneDoc,
+    checked_scene_doc,
     decode,
     encode,
     peek_request_id,
@@ -859,7 +861,7 @@ class PlannerServer:
             job += (request.option("candidates"),)  # run_job's candidates
         inline = self.config.executor != "process" or self._small(request)
         try:
-            outcome = self._execute(job, limit_ms, deadline_end, inline)
+            outcome = self._execute(job, limit_ms, deadline_end, inline, checked_scene_doc(request))
         except ProcessOverrun:
             if deadline_end is not None and time.monotonic() >= deadline_end - _CLOCK_SLACK_S:
                 return _error(
@@ -920,7 +922,12 @@ class PlannerServer:
 
     # ------------------------------------------------------------------ compute
     def _execute(
-        self, job: tuple[Any, ...], limit_ms: float, deadline_end: float | None, inline: bool
+        self,
+        job: tuple[Any, ...],
+        limit_ms: float,
+        deadline_end: float | None,
+        inline: bool,
+        scene_doc: SceneDoc | None = None,
     ) -> JobResult:
         """Run ``job`` in this thread (``inline``: a small scene, or the ``thread``
         executor; not stoppable) or in a planner process: it waits for the process to
@@ -933,8 +940,8 @@ class PlannerServer:
         ProcessOverrun, ProcessDied, ProcessNotReady
             See :class:`~planner_service.service.worker.PlannerProcess`.
         """
-        if inline:
-            return run_job(self.planner, *job)
+        if inline:  # the request's checked scene document saves checking it again
+            return run_job(self.planner, *job, scene_doc=scene_doc)
         proc = self._idle.get()  # as many processes as worker threads: never waits
         try:
             wait_s = (

@@ -34,7 +34,7 @@ from typing import Any
 from planner_service.core.errors import InputError
 from planner_service.core.local import LocalPlanner
 from planner_service.core.planner import InfeasibleModeError, PlannerError
-from planner_service.core.scene import scene_from_dict
+from planner_service.core.scene import SceneDoc, _scene_of, scene_from_dict
 from planner_service.core.wrench_stamping import CandidateChoice
 
 NS_PER_MS = 1e6
@@ -72,6 +72,8 @@ def run_job(
     goal: dict[str, Any] | None,
     kwargs: dict[str, Any],
     candidates: CandidateChoice = "all",
+    *,
+    scene_doc: SceneDoc | None = None,
 ) -> JobResult:
     """Build the scene and run ``planner.<method>`` on it; never raises.
 
@@ -88,6 +90,10 @@ def run_job(
         ``mode``, ``characteristic_length``, ``force_magnitude`` for ``plan``.
     candidates : {"all", "solutions"}
         Which candidates a plan's result lists (``options.candidates``).
+    scene_doc : SceneDoc, optional
+        ``scene`` already checked (the request's own, from decoding it:
+        :func:`~planner_service.service.messages.checked_scene_doc`); without ``goal``
+        the scene is built from it without checking ``scene`` again (the same scene).
 
     Returns
     -------
@@ -97,11 +103,14 @@ def run_job(
         errors (``field`` the request field) and ``internal`` for anything else
         (``traceback`` the formatted exception, for the server's log).
     """
-    data = dict(scene)
+    data = scene
     if goal is not None:
-        data["goal"] = goal
+        data = {**scene, "goal": goal}
     try:
-        built = scene_from_dict(data, source="request")
+        if scene_doc is not None and goal is None:
+            built = _scene_of(scene_doc, "request", data)  # = scene_from_dict(data)
+        else:
+            built = scene_from_dict(dict(data), source="request")
     except Exception as exc:  # noqa: BLE001 - every failure becomes a reply
         return _error_result(exc, stage="scene", goal_given=goal is not None)
     try:
