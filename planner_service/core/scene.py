@@ -64,6 +64,7 @@ __all__ = [
     "example_path",
     "load_scene",
     "scene_from_dict",
+    "scene_from_doc",
     "scene_to_dict",
 ]
 
@@ -542,6 +543,20 @@ def _scene_of(doc: SceneDoc, source: str, data: Any = ABSENT) -> Scene:
             DEFAULT_FORCE_MAGNITUDE if doc.force_magnitude is None else doc.force_magnitude
         ),
     )
+
+
+def scene_from_doc(doc: SceneDoc, data: Any = ABSENT, *, source: str = "scene") -> Scene:
+    """The :class:`Scene` of a :class:`SceneDoc` already checked (what
+    :func:`scene_from_dict` builds after :func:`scene_doc`), e.g. the scene of a
+    request whose document was checked while it was decoded; ``data``, the plain data
+    it was checked from, locates a problem found only now (a zero normal).
+
+    Raises
+    ------
+    SceneError
+        ``"<source>: <field.path>: <problem>"``.
+    """
+    return _scene_of(doc, source, data)
 
 
 def scene_from_dict(data: Any, *, source: str = "scene") -> Scene:

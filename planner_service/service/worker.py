@@ -34,7 +34,7 @@ from typing import Any
 from planner_service.core.errors import InputError
 from planner_service.core.local import LocalPlanner
 from planner_service.core.planner import InfeasibleModeError, PlannerError
-from planner_service.core.scene import SceneDoc, _scene_of, scene_from_dict
+from planner_service.core.scene import SceneDoc, scene_from_dict, scene_from_doc
 from planner_service.core.wrench_stamping import CandidateChoice
 
 NS_PER_MS = 1e6
@@ -108,7 +108,7 @@ def run_job(
         data = {**scene, "goal": goal}
     try:
         if scene_doc is not None and goal is None:
-            built = _scene_of(scene_doc, "request", data)  # = scene_from_dict(data)
+            built = scene_from_doc(scene_doc, data, source="request")  # = scene_from_dict(data)
         else:
             built = scene_from_dict(dict(data), source="request")
     except Exception as exc:  # noqa: BLE001 - every failure becomes a reply
