@@ -36,19 +36,21 @@ import numpy as np
 
 from planner_service.core._jit import kernel
 from planner_service.core.cones import (
+    _ORIGIN,
     ConeArrays,
     ConeWork,
     Halfspaces,
     PackedCones,
+    _add_crosses,
     _cone_work,
     _fit,
+    _gram_schmidt,
     _intersection_into,
     _meet_scratch,
     _most_rows,
     _new_buffers,
     _pack,
     _packed_result,
-    _pair_meets,
     _relint_products,
     _work_rows,
 )
@@ -140,7 +142,18 @@ def _times_transpose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 @kernel(inline=True)
 def _relint_products_1(a: np.ndarray, c0: int, b: np.ndarray, x: np.ndarray, tol: float) -> bool:
     """:func:`~planner_service.core.cones._relint_products` for one row ``b`` (d = 1): the
-    same answer from the signs of the products, without building their cone.
+    same answer from the signs of the products, without building their cone
+    (:func:`_relint_products_1_rows` over all rows of ``a``)."""
+    return _relint_products_1_rows(a, 0, a.shape[0], c0, b, x, tol)
+
+
+@kernel(inline=True)
+def _relint_products_1_rows(
+    a: np.ndarray, lo: int, hi: int, c0: int, b: np.ndarray, x: np.ndarray, tol: float
+) -> bool:
+    """:func:`_relint_products_1` of the rows ``a[lo:hi]``, read by index (a batch kernel
+    calls it in its loops over modes on one packed array of rows: a view per call costs
+    reference-count updates, the same products either way).
 
     With ``d = 1`` the zero-padded products are ``(s_i, 0, 0)``: each with
     ``sqrt(s_i²) > tol`` becomes a unit row ``(±1, 0, 0)`` of the sign of ``s_i``, the others
@@ -155,7 +168,7 @@ def _relint_products_1(a: np.ndarray, c0: int, b: np.ndarray, x: np.ndarray, tol
     """
     first = 0.0  # sign of the first kept row (0: none kept)
     mixed = False
-    for i in range(a.shape[0]):
+    for i in range(lo, hi):
         s = 0.0
         for c in range(b.shape[1]):
             s += a[i, c0 + c] * b[0, c]
@@ -245,24 +258,30 @@ def _packed_velocity_generators(
             count += 2 * (ho[1, j + 1] - ho[1, j]) + ho[0, j + 1] - ho[0, j]
         offsets[m + 1] = offsets[m] + count
     rows = np.zeros((offsets[n], 6))
+    # The faces' rows read by index in the packed arrays (field 0: rays, 1: lineality),
+    # not through per-mode views (each costs reference-count updates).
+    e_rays, e_lin = env_faces.rays, env_faces.lineality
+    h_rays, h_lin = hand_faces.rays, hand_faces.lineality
     for m in range(n):
         if not feasible[m]:
             continue
         r = offsets[m]
-        env, hand = _cone_at(env_faces, m // nh), _cone_at(hand_faces, m % nh)
+        i, j = m // nh, m % nh
         for part in range(3):  # +lineality, −lineality, rays of the environment face
-            src = env.rays if part == 2 else env.lineality
+            src = e_rays if part == 2 else e_lin
+            f = 0 if part == 2 else 1
             sign = -1.0 if part == 1 else 1.0
-            for q in range(src.shape[0]):
+            for q in range(eo[f, i], eo[f, i + 1]):
                 for c in range(3):
                     e = sign * src[q, c]
                     rows[r, c] = e
                     rows[r, 3 + c] = e
                 r += 1
         for part in range(3):  # the hand face's, negated
-            src = hand.rays if part == 2 else hand.lineality
+            src = h_rays if part == 2 else h_lin
+            f = 0 if part == 2 else 1
             sign = -1.0 if part == 1 else 1.0
-            for q in range(src.shape[0]):
+            for q in range(ho[f, j], ho[f, j + 1]):
                 for c in range(3):
                     rows[r, 3 + c] = -(sign * src[q, c])
                 r += 1
@@ -278,27 +297,68 @@ def _analyze(
     ``C_e^(m) ⊆ C_e^AF`` and ``C_h^(m) ⊆ C_h^AF``: a group mode whose cone misses the
     other group's all-fixed cone misses all its modes' cones, so those pairs are never
     intersected.
+
+    The meet tests are :func:`~planner_service.core.cones._pair_meets` written out in
+    one loop (test ``t``: environment mode ``t`` against the hand's all-fixed cone, then
+    each hand mode against the environment's, then the pairs in mode order), copying
+    the packed rows by index: views of the packed arrays and inlined helpers taking
+    them cost reference-count updates per test. The same rows in the same order, so
+    the same answers.
     """
     ne = env.offsets.shape[1] - 1
     nh = hand.offsets.shape[1] - 1
     most = _most_rows(env.offsets[2], env.offsets[4]) + _most_rows(hand.offsets[2], hand.offsets[4])
     s = _meet_scratch(most)
+    rows, work, basis, found = s.rows, s.work, s.basis, s.found
+    e_ge, e_eq, eo = env.facets, env.complement, env.offsets
+    h_ge, h_eq, ho = hand.facets, hand.complement, hand.offsets
     e_ok = np.zeros(ne, np.bool_)
-    for i in range(ne):
-        e_ok[i] = _pair_meets(_halfspaces_of(env, i), _halfspaces_of(hand, hand_af), s, tol)
     h_ok = np.zeros(nh, np.bool_)
-    for j in range(nh):
-        h_ok[j] = _pair_meets(_halfspaces_of(env, env_af), _halfspaces_of(hand, j), s, tol)
     n = ne * nh
     slot = np.full(n, -1, np.int64)
     pairs = 0
-    for i in range(ne):
-        if not e_ok[i]:
-            continue
-        for j in range(nh):
-            if h_ok[j] and _pair_meets(_halfspaces_of(env, i), _halfspaces_of(hand, j), s, tol):
-                slot[i * nh + j] = pairs
-                pairs += 1
+    for t in range(ne + nh + n):
+        if t < ne:
+            i, j = t, hand_af
+        elif t < ne + nh:
+            i, j = env_af, t - ne
+        else:
+            i, j = (t - ne - nh) // nh, (t - ne - nh) % nh
+            if not (e_ok[i] and h_ok[j]):
+                continue
+        # _pair_meets' rows: both groups' inequalities, then both groups' equalities.
+        m = 0
+        for r in range(eo[2, i], eo[2, i + 1]):
+            for c in range(3):
+                rows[m, c] = e_ge[r, c]
+            m += 1
+        for r in range(ho[2, j], ho[2, j + 1]):
+            for c in range(3):
+                rows[m, c] = h_ge[r, c]
+            m += 1
+        n_ge = m
+        for r in range(eo[4, i], eo[4, i + 1]):
+            for c in range(3):
+                rows[m, c] = e_eq[r, c]
+            m += 1
+        for r in range(ho[4, j], ho[4, j + 1]):
+            for c in range(3):
+                rows[m, c] = h_eq[r, c]
+            m += 1
+        # _meets_rows: a line in the cone, else a valid cross product of two rows.
+        for r in range(m):
+            for c in range(3):
+                work[r, c] = rows[r, c]
+        met = _gram_schmidt(work, m, basis, tol) < 3
+        if not met:
+            met = _add_crosses(found, 0, _ORIGIN, False, rows, m, n_ge, tol, True) > 0
+        if t < ne:
+            e_ok[i] = met
+        elif t < ne + nh:
+            h_ok[j] = met
+        elif met:
+            slot[t - ne - nh] = pairs
+            pairs += 1
     packed, counts, offsets = _new_buffers(pairs)
     feasible = np.zeros(n, np.bool_)
     phi_g = np.zeros(n)
@@ -363,6 +423,7 @@ def _stamp_modes(
     pc = analysis.mode_cones
     # N_m of the mode at hand: at most two rows per contact (an f contact's).
     n_rows = np.empty((2 * (env_codes.shape[1] + hand_codes.shape[1]), 6))
+    one_goal = G.shape[0] == 1
     for m in range(n):
         comp_off[m + 1] = comp_off[m]
         if not feasible[m]:
@@ -372,8 +433,10 @@ def _stamp_modes(
             continue
         if reach[m] != REACH_UNKNOWN:
             ok = reach[m] == 1
+        elif one_goal:  # _relint_test's two cases, the one-row case on rows by index
+            ok = _relint_products_1_rows(vg, vg_off[m], vg_off[m + 1], 0, G, b, tol)
         else:
-            ok = _relint_test(vg[vg_off[m] : vg_off[m + 1]], 0, G, b, w, tol)
+            ok = _relint_products(vg[vg_off[m] : vg_off[m + 1]], 0, G, b, w, tol)
         if not ok:
             status[m] = GOAL_UNREACHABLE
             continue
@@ -395,12 +458,16 @@ def _stamp_modes(
         r_all[m] = r_a
         omega_all[m, :nav] = omega
         k = comp_off[m]
-        for q in range(n):
-            if (
-                q != m
-                and feasible[q]
-                and _relint_test(vg[vg_off[q] : vg_off[q + 1]], 3, r_av, omega, w, tol)
-            ):
+        for q in range(n):  # _relint_test's two cases, as for the goal above
+            if q == m or not feasible[q]:
+                continue
+            if nav == 1:
+                compatible = _relint_products_1_rows(
+                    vg, vg_off[q], vg_off[q + 1], 3, r_av, omega, tol
+                )
+            else:
+                compatible = _relint_products(vg[vg_off[q] : vg_off[q + 1]], 3, r_av, omega, w, tol)
+            if compatible:
                 comp[k] = q
                 k += 1
         if naf == 0:

@@ -1055,7 +1055,7 @@ def select_in_one_pass(
     ) = out
     st = _b.Stamps(status, n_av, R_a, omega_av, _NO_COMPATIBLE, compatible_offsets)
     choices = None
-    if (status == _b.PENDING).any():
+    if offsets[-1] > 0:  # a projection per pending mode at least: some mode is pending
         choices = _fc.finish_choices(
             status, n_av, compatible_offsets, offsets, kinds, vectors, has_hint, TOL, ANGLE_TOL
         )
