@@ -18,6 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from strategies import contact_group, core_system, hand_pose_st
 
+from planner_service.core._jit import compile_kernels
 from planner_service.core.contacts import ContactSystem
 from planner_service.core.modes import GroupModes, ModeSpace
 from planner_service.core.planner import select
@@ -32,6 +33,19 @@ from planner_service.core.wrench_stamping import (
     shared_grasping_control,
     wrench_stamping,
 )
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_kernel_tier():
+    """These tests compare two paths bit for bit, so both must run in one kernel tier. A
+    lazy process switches from the interpreted to the compiled kernels once its
+    interpreted kernel time passes COMPILE_AFTER_SECONDS (planner_service/core/_jit.py),
+    possibly between the two halves of a comparison, and the tiers may differ in the last
+    bit (cube-palm-narrow's R_a). Switch before the first test: a no-op when already
+    compiled, and under PLANNER_SERVICE_JIT=off, which stays interpreted throughout.
+    (The tiers are compared with each other by
+    test_interpreted_kernels_answer_as_the_compiled_ones.)"""
+    compile_kernels()
 
 
 def same_float(a: float, b: float) -> bool:
@@ -249,7 +263,7 @@ def test_interpreted_kernels_answer_as_the_compiled_ones():
     import subprocess
     import sys
 
-    from planner_service.core._jit import compile_kernels, is_compiled
+    from planner_service.core._jit import is_compiled
 
     env = dict(os.environ, PLANNER_SERVICE_JIT="off")
     interpreted = subprocess.run(
