@@ -326,7 +326,9 @@ def _analyze(
             i, j = (t - ne - nh) // nh, (t - ne - nh) % nh
             if not (e_ok[i] and h_ok[j]):
                 continue
-        # _pair_meets' rows: both groups' inequalities, then both groups' equalities.
+        # _pair_meets' rows: both groups' inequalities, then both groups' equalities
+        # (four copy loops written out: a helper, even inlined, would pay reference-count
+        # updates on its two array arguments four times per pair; _jit.py's docstring).
         m = 0
         for r in range(eo[2, i], eo[2, i + 1]):
             for c in range(3):

@@ -225,39 +225,35 @@ def _choose_rows(
     (:func:`_consider`)."""
     if offsets[n_sets] == 0:  # no other set has a direction
         return True, _arcs_middle(goal_arcs[:n_goal], goal_kind, dimension, hint, has_hint), np.inf
-    found, best_angle, best_margin = False, 0.0, 0.0
+    # The candidates in order, then one pass that tests each against the goal's arcs
+    # and scores the ones on them.
+    k = end_offsets[n_sets]
+    candidates = np.empty(2 + n_goal_ends + k * (k + 1))
+    n_candidates = 0
     if dimension == 1:
-        for theta in (0.0, math.pi):
-            if _arcs_contain_rows(goal_arcs, 0, n_goal, theta, tol):
-                found, best_angle, best_margin = _consider(
-                    theta, arcs, offsets, ends, end_offsets, n_sets, tol, angle_tol,
-                    found, best_angle, best_margin,
-                )  # fmt: skip
+        candidates[0], candidates[1] = 0.0, math.pi
+        n_candidates = 2
     else:
-        k = end_offsets[n_sets]
         if n_goal_ends == 0 and k == 0:  # goal and others are whole planes
-            theta = _arcs_middle(goal_arcs[:n_goal], goal_kind, dimension, hint, has_hint)
-            if _arcs_contain_rows(goal_arcs, 0, n_goal, theta, tol):
-                found, best_angle, best_margin = _consider(
-                    theta, arcs, offsets, ends, end_offsets, n_sets, tol, angle_tol,
-                    found, best_angle, best_margin,
-                )  # fmt: skip
+            candidates[0] = _arcs_middle(goal_arcs[:n_goal], goal_kind, dimension, hint, has_hint)
+            n_candidates = 1
         for t in range(n_goal_ends):
-            theta = goal_ends[t]
-            if _arcs_contain_rows(goal_arcs, 0, n_goal, theta, tol):
-                found, best_angle, best_margin = _consider(
-                    theta, arcs, offsets, ends, end_offsets, n_sets, tol, angle_tol,
-                    found, best_angle, best_margin,
-                )  # fmt: skip
+            candidates[n_candidates] = goal_ends[t]
+            n_candidates += 1
         for i in range(k):
             for j in range(i, k):
                 mid = 0.5 * (ends[i] + ends[j])
-                for theta in (_mod_two_pi(mid), _mod_two_pi(mid + math.pi)):
-                    if _arcs_contain_rows(goal_arcs, 0, n_goal, theta, tol):
-                        found, best_angle, best_margin = _consider(
-                            theta, arcs, offsets, ends, end_offsets, n_sets, tol, angle_tol,
-                            found, best_angle, best_margin,
-                        )  # fmt: skip
+                candidates[n_candidates] = _mod_two_pi(mid)
+                candidates[n_candidates + 1] = _mod_two_pi(mid + math.pi)
+                n_candidates += 2
+    found, best_angle, best_margin = False, 0.0, 0.0
+    for c in range(n_candidates):
+        theta = candidates[c]
+        if _arcs_contain_rows(goal_arcs, 0, n_goal, theta, tol):
+            found, best_angle, best_margin = _consider(
+                theta, arcs, offsets, ends, end_offsets, n_sets, tol, angle_tol,
+                found, best_angle, best_margin,
+            )  # fmt: skip
     if not found or best_margin <= angle_tol:
         return False, best_angle, best_margin
     return True, best_angle, best_margin
