@@ -32,7 +32,7 @@ Speed, with the same bits: pass 1 makes a projection once per cone and force row
 competitors: :func:`_projected_before`); pass 3 builds every mode's arcs in buffers
 kept across modes, scores only the candidates on the goal's arcs, and stops a
 candidate's margin at the first set that keeps it from replacing the best
-(:func:`_consider`). tests/test_K_choice_pruning.py checks both against the plain ways.
+(:func:`_consider`). tests/test_force_choice_pruning.py checks both against the plain ways.
 """
 
 from __future__ import annotations
