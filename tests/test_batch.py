@@ -221,7 +221,8 @@ for name in example_names():
     a = analyze(s)
     feasible = [m for m, f in zip(a.space.modes, a.arrays.feasible.tolist()) if f]
     out[name] = [select(s).to_dict(), mode_table(s).to_dict(), [stamp(s, m).to_dict() for m in feasible]]
-print(json.dumps(out, default=repr))
+from planner_service.core._jit import is_compiled
+print(json.dumps({"compiled": is_compiled(), "answers": out}, default=repr))
 """
 
 
@@ -255,30 +256,29 @@ def _same_answers(x: object, y: object, path: str = "") -> None:
 def test_interpreted_kernels_answer_as_the_compiled_ones():
     # A process runs its kernels interpreted until it compiles them
     # (planner_service/core/_jit.py): both tiers must give the same modes, statuses and
-    # margins, floats to the last bit or within TIER_ULPS.
-    import contextlib
-    import io
+    # margins, floats to the last bit or within TIER_ULPS. Each tier in a process of its
+    # own (PLANNER_SERVICE_JIT off and eager), whatever this process's policy.
     import json
     import os
     import subprocess
     import sys
 
-    from planner_service.core._jit import is_compiled
+    def answers(policy: str) -> tuple[bool, dict, str]:
+        env = dict(os.environ, PLANNER_SERVICE_JIT=policy)
+        text = subprocess.run(
+            [sys.executable, "-c", _ANSWERS], env=env, capture_output=True, text=True, check=True
+        ).stdout
+        doc = json.loads(text)
+        return doc["compiled"], doc["answers"], text
 
-    env = dict(os.environ, PLANNER_SERVICE_JIT="off")
-    interpreted = subprocess.run(
-        [sys.executable, "-c", _ANSWERS], env=env, capture_output=True, text=True, check=True
-    ).stdout
-    compile_kernels()
-    assert is_compiled() or os.environ.get("NUMBA_DISABLE_JIT", "0") != "0"
-    clear_caches()
-    compiled = io.StringIO()
-    with contextlib.redirect_stdout(compiled):
-        exec(_ANSWERS, {})
-    a, b = json.loads(interpreted), json.loads(compiled.getvalue())
+    interpreted_flag, a, text = answers("off")
+    compiled_flag, b, _ = answers("eager")
+    assert not interpreted_flag
+    # NUMBA_DISABLE_JIT=1 runs the kernels as Python under every policy
+    assert compiled_flag or os.environ.get("NUMBA_DISABLE_JIT", "0") != "0"
     assert set(a) == set(example_names())  # every bundled scene answered
     _same_answers(a, b)
-    assert '"best"' in interpreted  # the answers are there (not an empty run)
+    assert '"best"' in text  # the answers are there (not an empty run)
 
 
 def test_contact_rows_are_the_array_formulas_bit_for_bit():
