@@ -151,6 +151,13 @@ def _complement_rows(basis: np.ndarray, n: int) -> np.ndarray:
     return out
 
 
+@kernel(inline=True)
+def _no_hfvc() -> tuple[int, np.ndarray, np.ndarray]:
+    """:func:`_servo`'s result when there is no HFVC (``n_av = -1``), made only where
+    it is returned."""
+    return -1, np.zeros((3, 3)), np.zeros(0)
+
+
 @kernel
 def _servo(N: np.ndarray, G: np.ndarray, b: np.ndarray, rank_tol: float, eigen_tol: float):
     """Steps 1 and 3–5 of docs/method.md §6; ``n_av = -1`` when there is no HFVC."""
@@ -166,20 +173,20 @@ def _servo(N: np.ndarray, G: np.ndarray, b: np.ndarray, rank_tol: float, eigen_t
     basis_ng = _orthonormal_rows(ng, rank_tol)
     n_av = basis_ng.shape[0] - basis_n.shape[0]
     if n_av <= 0 or n_av > 3:
-        return -1, np.zeros((3, 3)), np.zeros(0)
+        return _no_hfvc()
     # Hand-only vectors of rowspace[N; G]: y · basis_ng with object part zero, i.e.
     # y orthogonal to the columns of the object part.
     r = basis_ng.shape[0]
     obj = _orthonormal_rows(np.ascontiguousarray(basis_ng[:, :3].T), rank_tol)
     y = _complement_rows(obj, r)
     if y.shape[0] < n_av:
-        return -1, np.zeros((3, 3)), np.zeros(0)
+        return _no_hfvc()
     b_c = y @ basis_ng  # (q, 6), orthonormal rows
     p_n = np.eye(6) - basis_n.T @ basis_n
     w, k = np.linalg.eigh(b_c @ p_n @ b_c.T)
     order = np.argsort(-w, kind="mergesort")[:n_av]
     if w[order[n_av - 1]] <= eigen_tol:
-        return -1, np.zeros((3, 3)), np.zeros(0)
+        return _no_hfvc()
     c = np.empty((n_av, 6))
     for i in range(n_av):
         v = k[:, order[i]] @ b_c
