@@ -18,7 +18,11 @@ inlining (``inline=True``) the inner steps that take a whole
 :class:`~planner_service.core.cones.ConeWork` (nine arrays), which removes most of
 their updates (13 ``C_m`` intersections: 29 → 18 µs). Inlining every step costs compile
 time instead; the steps a batch calls once per cone (``_generated_cone``,
-``_intersection_into``, ``_halfspace_into``) stay calls.
+``_intersection_into``, ``_halfspace_into``) stay calls. The third is :func:`borrowed`:
+the batch kernels of Algorithm 1 build their cones in views that carry no reference
+count, and read their arguments through such views. A perf profile of cube-palm-rough
+then counted about 700 atomic updates per selection instead of 3,600 (gdb breakpoints
+on ``NRT_incref``), and a cold selection took 15–20 % less time.
 
 When kernels are compiled: loading the compiled kernels costs a process about
 0.5–1 s (numba's start-up, which imports scipy.linalg, then each cached kernel), while
@@ -205,6 +209,8 @@ def _numba() -> Callable[[F, bool], Any] | None:
             # kept outside module globals) calls the dispatcher behind it.
             return typeof_impl(val.dispatcher(), c)
 
+        _register_borrowed()
+
         def compile_one(func: F, inline: bool) -> Any:
             dispatcher = numba.njit(nogil=True, inline="always" if inline else "never")(func)
             dispatcher._cache = _KernelCache(func)  # type: ignore[attr-defined]  # cache=True, our stamp
@@ -212,6 +218,83 @@ def _numba() -> Callable[[F, bool], Any] | None:
 
         _numba_compile = compile_one
     return _numba_compile
+
+
+def borrowed(a: Any) -> Any:
+    """``a`` itself in Python; in compiled code, a view of ``a``'s memory (same data,
+    shape and strides) that numba does not reference-count.
+
+    Every array a compiled kernel binds to a variable, slices, passes to a call or takes
+    out of a NamedTuple costs numba an atomic increment and a decrement of the array's
+    reference count (its ``meminfo``); a view with no ``meminfo`` costs neither (numba
+    tests for it and skips the update). In the batch kernels these updates took about
+    40 % of the time (the module docstring). The rules of use:
+
+    * the array viewed must outlive every use of the view: an argument of the kernel
+      (the caller holds it for the whole call), or a local array whose last use,
+      :func:`keep_alive`, comes after the views' last use;
+    * a borrowed view never leaves the kernel: it is not returned, nor stored in a
+      result (nothing else would keep its memory).
+
+    ``tests/test_borrowed.py`` checks the view and that the batch kernels using it give
+    the same answers with freed memory overwritten (``MALLOC_PERTURB_``).
+    """
+    return a
+
+
+def keep_alive(a: Any) -> None:
+    """Nothing: a use of ``a`` (any value) that keeps it, and so the views
+    :func:`borrowed` from it, alive up to this point of a compiled kernel."""
+
+
+def _register_borrowed() -> None:
+    """The compiled versions of :func:`borrowed` and :func:`keep_alive`."""
+    from numba.core import types
+    from numba.extending import intrinsic, overload
+
+    @intrinsic
+    def _borrow(typingctx: Any, a: Any) -> Any:
+        if not isinstance(a, types.Array):
+            return None
+
+        def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+            src = context.make_array(sig.args[0])(context, builder, value=args[0])
+            out = context.make_array(sig.return_type)(context, builder)
+            context.populate_array(
+                out,
+                data=src.data,
+                shape=src.shape,
+                strides=src.strides,
+                itemsize=src.itemsize,
+                meminfo=None,  # no reference count: NRT_incref/decref return at once
+            )
+            return out._getvalue()
+
+        return a(a), codegen
+
+    @intrinsic
+    def _keep(typingctx: Any, a: Any) -> Any:
+        def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+            return context.get_dummy_value()  # no code: the use of ``a`` is the point
+
+        return types.none(a), codegen
+
+    @overload(borrowed, inline="always")
+    def _borrowed_impl(a: Any) -> Any:
+        if not isinstance(a, types.Array):
+            return None
+
+        def impl(a: Any) -> Any:
+            return _borrow(a)  # type: ignore[call-arg]  # typingctx is numba's
+
+        return impl
+
+    @overload(keep_alive)
+    def _keep_alive_impl(a: Any) -> Any:
+        def impl(a: Any) -> None:
+            _keep(a)  # type: ignore[call-arg]
+
+        return impl
 
 
 def _resolve(module: str, qualname: str) -> Any:

@@ -34,7 +34,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from planner_service.core._jit import kernel
+from planner_service.core._jit import borrowed, keep_alive, kernel
 from planner_service.core.cones import (
     _ORIGIN,
     ConeArrays,
@@ -42,6 +42,8 @@ from planner_service.core.cones import (
     Halfspaces,
     PackedCones,
     _add_crosses,
+    _borrowed_cones,
+    _borrowed_work,
     _cone_work,
     _fit,
     _gram_schmidt,
@@ -52,6 +54,7 @@ from planner_service.core.cones import (
     _pack,
     _packed_result,
     _relint_products,
+    _work_owner,
     _work_rows,
 )
 from planner_service.core.hybrid_servoing import _crashing_into, _servo
@@ -305,11 +308,14 @@ def _analyze(
     them cost reference-count updates per test. The same rows in the same order, so
     the same answers.
     """
+    env = _borrowed_cones(env)  # arguments: alive for the whole call
+    hand = _borrowed_cones(hand)
     ne = env.offsets.shape[1] - 1
     nh = hand.offsets.shape[1] - 1
     most = _most_rows(env.offsets[2], env.offsets[4]) + _most_rows(hand.offsets[2], hand.offsets[4])
     s = _meet_scratch(most)
-    rows, work, basis, found = s.rows, s.work, s.basis, s.found
+    rows, work = borrowed(s.rows), borrowed(s.work)
+    basis, found = borrowed(s.basis), borrowed(s.found)
     e_ge, e_eq, eo = env.facets, env.complement, env.offsets
     h_ge, h_eq, ho = hand.facets, hand.complement, hand.offsets
     e_ok = np.zeros(ne, np.bool_)
@@ -361,10 +367,12 @@ def _analyze(
         elif met:
             slot[t - ne - nh] = pairs
             pairs += 1
+    keep_alive(s)  # the scratch borrowed above, to its last use
     packed, counts, offsets = _new_buffers(pairs)
     feasible = np.zeros(n, np.bool_)
     phi_g = np.zeros(n)
-    w = _cone_work(_work_rows(most))  # every C_m is built in w, packed, then replaced
+    owner = _work_owner(_work_rows(most))
+    w = _borrowed_work(owner)  # every C_m is built in w, packed, then replaced
     for m in range(n):
         k = slot[m]
         if k < 0:
@@ -377,6 +385,7 @@ def _analyze(
             # w.gens is free once C_m is built: it takes C_m's generators for Φ_g.
             buf = _fit(w.gens, 2 * cm.lineality.shape[0] + cm.rays.shape[0])
             phi_g[m] = _phi_g_into(_cone_at(env, i), _cone_at(hand, j), cm, buf, tol)
+    keep_alive(owner)
     return Analysis(slot, _packed_result(packed, counts, offsets), feasible, phi_g)
 
 
@@ -408,12 +417,18 @@ def _stamp_modes(
     """
     nh = hand_codes.shape[0]
     n = env_codes.shape[0] * nh
-    feasible = analysis.feasible
-    vg, vg_off = _packed_velocity_generators(env_faces, hand_faces, feasible, nh)
+    env_codes, hand_codes = borrowed(env_codes), borrowed(hand_codes)  # arguments
+    env_normal, env_tangent = borrowed(env_normal), borrowed(env_tangent)
+    hand_normal, hand_tangent = borrowed(hand_normal), borrowed(hand_tangent)
+    feasible = borrowed(analysis.feasible)
+    pc = _borrowed_cones(analysis.mode_cones)
+    vg_owned, vg_off_owned = _packed_velocity_generators(env_faces, hand_faces, feasible, nh)
+    vg, vg_off = borrowed(vg_owned), borrowed(vg_off_owned)
     most = 0
     for m in range(n):
         most = max(most, vg_off[m + 1] - vg_off[m])
-    w = _cone_work(_work_rows(most))  # the cones of the tests below, one at a time
+    owner = _work_owner(_work_rows(most))
+    w = _borrowed_work(owner)  # the cones of the tests below, one at a time
     status = np.full(n, F_INFEASIBLE, np.int8)
     n_av = np.zeros(n, np.int64)
     r_all = np.zeros((n, 3, 3))
@@ -422,9 +437,9 @@ def _stamp_modes(
     comp = np.empty(n * n, np.int64)
     af_slot = analysis.slot[all_fixed]
     af_feasible = feasible[all_fixed]
-    pc = analysis.mode_cones
     # N_m of the mode at hand: at most two rows per contact (an f contact's).
-    n_rows = np.empty((2 * (env_codes.shape[1] + hand_codes.shape[1]), 6))
+    n_rows_owned = np.empty((2 * (env_codes.shape[1] + hand_codes.shape[1]), 6))
+    n_rows = borrowed(n_rows_owned)
     one_goal = G.shape[0] == 1
     for m in range(n):
         comp_off[m + 1] = comp_off[m]
@@ -477,6 +492,10 @@ def _stamp_modes(
             continue  # a solution's competitors are none: nothing to keep
         status[m] = PENDING
         comp_off[m + 1] = k
+    keep_alive(owner)
+    keep_alive(vg_owned)
+    keep_alive(vg_off_owned)
+    keep_alive(n_rows_owned)
     return Stamps(status, n_av, r_all, omega_all, comp[: comp_off[n]].copy(), comp_off)
 
 

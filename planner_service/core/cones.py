@@ -29,7 +29,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from planner_service.core._jit import kernel
+from planner_service.core._jit import borrowed, kernel
 
 #: Zero threshold for dot products and cross-product norms of unit vectors. Scene
 #: data are O(1) after scaling (docs/method.md §4); exact degeneracies such as
@@ -235,6 +235,53 @@ def _cone_work(rows: int) -> ConeWork:
         np.empty((3, 3)),
         np.empty((3, 3)),
     )
+
+
+@kernel(inline=True)
+def _borrowed_work(owner: np.ndarray) -> ConeWork:
+    """A :class:`ConeWork` whose buffers are :func:`~planner_service.core._jit.borrowed`
+    views of consecutive rows of ``owner`` (:func:`_work_owner`): a batch kernel builds
+    its cones in them without a reference-count update per view, slice or call.
+
+    The caller keeps ``owner`` alive (``keep_alive(owner)`` after the last cone is
+    used) and copies out what it keeps (:func:`_pack`): no cone built in these buffers
+    may be returned. Each buffer has the rows of :func:`_cone_work`'s, so a cone is
+    built with the same arithmetic in either.
+    """
+    rows = (owner.shape[0] - 9) // 6
+    o = borrowed(owner)
+    return ConeWork(
+        o[0:rows],
+        o[rows : 2 * rows],
+        o[2 * rows : 3 * rows],
+        o[3 * rows : 4 * rows],
+        o[4 * rows : 5 * rows],
+        o[5 * rows : 6 * rows],
+        o[6 * rows : 6 * rows + 3],
+        o[6 * rows + 3 : 6 * rows + 6],
+        o[6 * rows + 6 : 6 * rows + 9],
+    )
+
+
+@kernel(inline=True)
+def _borrowed_cones(p: PackedCones) -> PackedCones:
+    """``p`` with every array :func:`~planner_service.core._jit.borrowed`: for a packed
+    set that is an argument of the kernel reading it (alive for the whole call)."""
+    return PackedCones(
+        borrowed(p.rays),
+        borrowed(p.lineality),
+        borrowed(p.facets),
+        borrowed(p.span),
+        borrowed(p.complement),
+        borrowed(p.offsets),
+    )
+
+
+@kernel(inline=True)
+def _work_owner(rows: int) -> np.ndarray:
+    """The memory of a :func:`_borrowed_work` of ``rows`` rows per buffer: six (rows, 3)
+    buffers and three (3, 3), in :class:`ConeWork`'s field order."""
+    return np.empty((6 * rows + 9, 3))
 
 
 @kernel(inline=True)

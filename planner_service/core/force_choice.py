@@ -42,7 +42,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from planner_service.core._jit import kernel
+from planner_service.core._jit import borrowed, keep_alive, kernel
 from planner_service.core.batch import F_INDISTINGUISHABLE, PENDING, SOLUTION
 from planner_service.core.cones import (
     ZERO_KIND,
@@ -51,11 +51,12 @@ from planner_service.core.cones import (
     _arcs_contain_rows,
     _arcs_distance_rows,
     _arcs_middle,
-    _cone_work,
+    _borrowed_work,
     _copy_rows,
     _mod_two_pi,
     _projected_into,
     _projection_arcs_into,
+    _work_owner,
     _work_rows,
     projection_angles,
 )
@@ -281,6 +282,10 @@ def _pending_projections(
     (:func:`~planner_service.core.cones._projected`). The packed cones are
     ``C_m`` of the analysis (``slot[m] < 0``: ``C_m = {0}``).
     """
+    status, n_av, r_a = borrowed(status), borrowed(n_av), borrowed(r_a)
+    compatible, compatible_offsets = borrowed(compatible), borrowed(compatible_offsets)
+    slot, rays, lineality = borrowed(slot), borrowed(rays), borrowed(lineality)
+    cone_offsets = borrowed(cone_offsets)  # arguments: alive for the whole call
     n = status.shape[0]
     offsets = np.zeros(n + 1, np.int64)
     for m in range(n):
@@ -296,8 +301,10 @@ def _pending_projections(
     for s in range(cone_offsets.shape[1] - 1):
         lin = cone_offsets[1, s + 1] - cone_offsets[1, s]
         most = max(most, 2 * lin + cone_offsets[0, s + 1] - cone_offsets[0, s])
-    w = _cone_work(_work_rows(most))
-    gens = np.empty((most, 3))  # each cone's canonical generators (+lin, -lin, rays)
+    owner = _work_owner(_work_rows(most))
+    w = _borrowed_work(owner)
+    gens_owned = np.empty((most, 3))
+    gens = borrowed(gens_owned)  # each cone's canonical generators (+lin, -lin, rays)
     done = np.zeros(total, np.bool_)  # projections made (those after a {0} goal are not)
     for m in range(n):
         if status[m] != PENDING:
@@ -329,6 +336,8 @@ def _pending_projections(
             done[j + t] = True
             if t == 0 and kinds[j] == ZERO_KIND:
                 break  # the goal's wrenches have no force-controlled component
+    keep_alive(owner)
+    keep_alive(gens_owned)
     return offsets, kinds, vectors, has_hint
 
 

@@ -31,14 +31,14 @@ from typing import Any, Generic, NamedTuple, TypeVar, overload
 
 import numpy as np
 
-from planner_service.core._jit import kernel
+from planner_service.core._jit import borrowed, keep_alive, kernel
 from planner_service.core.cones import (
     TOL,
     Cone,
     ConeSet,
     PackedCones,
+    _borrowed_work,
     _complement,
-    _cone_work,
     _dot3,
     _fit,
     _generated_cone,
@@ -49,6 +49,7 @@ from planner_service.core.cones import (
     _span_basis,
     _stack,
     _unit_rows,
+    _work_owner,
     _work_rows,
     cone_from_generators,
 )
@@ -468,15 +469,21 @@ def _group_data(rows: GroupRows, max_contacts: int, tol: float) -> GroupData:
     wb, wc, wo = _new_buffers(n)
     fb, fc, fo = _new_buffers(n)
     k = codes.shape[1]
-    w = _cone_work(_work_rows(3 * k))  # each cone is built in w, then packed
-    raw = np.empty((3 * k, 3))
+    owner = _work_owner(_work_rows(3 * k))
+    w = _borrowed_work(owner)  # each cone is built in w, then packed
+    raw_owner = np.empty((3 * k, 3))
+    raw = borrowed(raw_owner)
     gens = _fit(w.gens, 2 * k)  # w.gens itself (it has >= 2 k rows): rewritten per mode
+    edges, normal, tangent = borrowed(rows.edges), borrowed(rows.normal), borrowed(rows.tangent)
+    codes_b = borrowed(codes)
     for i in range(n):
-        code = codes[i]
-        n_edges = _edge_rows_into(rows.edges, code, gens)
+        code = codes_b[i]
+        n_edges = _edge_rows_into(edges, code, gens)
         wb = _pack(_generated_cone(gens, n_edges, w, tol), wb, wc, wo, i)
-        ns, ne = _face_planes_into(rows.normal, rows.tangent, code, raw)
+        ns, ne = _face_planes_into(normal, tangent, code, raw)
         fb = _pack(_halfspace_into(raw[:ns], raw[ns : ns + ne], w, tol), fb, fc, fo, i)
+    keep_alive(owner)
+    keep_alive(raw_owner)
     return GroupData(codes, _packed_result(wb, wc, wo), _packed_result(fb, fc, fo))
 
 
