@@ -558,6 +558,9 @@ _CONE_PAD = 0.1
 #: Smallest axis range of the cone plot, so that a cone lying in a plane still shows
 #: the third axis.
 _CONE_MIN_RANGE = 0.6
+#: Rounding allowed beyond unit length in a cone drawing: its points are unit rays and
+#: arcs between them (a few operations on unit vectors, errors near 1e-16).
+_UNIT_CUT_TOL = 1e-9
 
 
 def _draw_cone(ax: Any, cone: Cone, colour: str, alpha: float, lw: float, ls: str) -> None:
@@ -623,6 +626,12 @@ def plot_cones(scene: Scene, mode: str, path: str | os.PathLike[str]) -> None:
         lines, faces = _cone_geometry(cone)
         drawn += lines + faces
     pts = np.vstack(drawn)[:, _PLOT_AXES]
+    if not np.all(np.abs(pts) <= 1.0 + _UNIT_CUT_TOL):  # cut at unit length: |x| <= 1
+        raise RuntimeError(
+            f"cone drawing of mode {mode!r} of {scene.name!r} leaves the unit ball: "
+            f"max |x| = {np.abs(pts).max()!r}; C_e {ce.arrays!r}, C_h {ch.arrays!r}, "
+            f"C_m {cm.arrays!r}"
+        )
     lo = np.minimum(pts.min(axis=0), 0.0) - _CONE_PAD
     hi = np.maximum(pts.max(axis=0), 0.0) + _CONE_PAD
     short = np.maximum(_CONE_MIN_RANGE - (hi - lo), 0.0) / 2  # flat cones keep some depth

@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
+import traceback
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -44,6 +45,13 @@ ALL_FIXED = {"cube-palm": "ffff", "finger-slide": "fff"}
 
 def run(*args: str):
     return runner.invoke(app, ["plot", *map(str, args)])
+
+
+def failure(res) -> str:
+    """The output and, if the command raised, the traceback of a failed ``run``."""
+    if res.exc_info is None:
+        return res.output
+    return res.output + "".join(traceback.format_exception(*res.exc_info))
 
 
 def check_image(path: Path) -> None:
@@ -96,7 +104,7 @@ def test_plot_writes_png_svg_pdf(scene: str, kind: str, tmp_path: Path):
         if kind == "cones":
             args += ["--mode", ALL_FIXED[scene]]
         res = run(*args)
-        assert res.exit_code == 0, res.output
+        assert res.exit_code == 0, failure(res)
         assert res.stdout == ""
         check_image(out)
     # Only the three figures: no temporary file left next to them.
