@@ -32,7 +32,8 @@ def test_interpreted_borrowed_is_the_array_itself_and_keep_alive_does_nothing():
 
 @pytest.fixture(scope="module")
 def numba_with_borrowed():
-    numba = pytest.importorskip("numba")  # a declared dependency: present in CI
+    import numba  # a declared dependency
+
     assert _jit._numba() is not None  # registers the compiled borrowed / keep_alive
     from numba.core import types
     from numba.extending import intrinsic
