@@ -18,11 +18,11 @@ inlining (``inline=True``) the inner steps that take a whole
 :class:`~planner_service.core.cones.ConeWork` (nine arrays), which removes most of
 their updates (13 ``C_m`` intersections: 29 → 18 µs). Inlining every step costs compile
 time instead; the steps a batch calls once per cone (``_generated_cone``,
-``_intersection_into``, ``_halfspace_into``) stay calls. The third is :func:`borrowed`:
-the batch kernels of Algorithm 1 build their cones in views that carry no reference
-count, and read their arguments through such views. A perf profile of cube-palm-rough
-then counted about 700 atomic updates per selection instead of 3,600 (gdb breakpoints
-on ``NRT_incref``), and a cold selection took 15–20 % less time.
+``_intersection_into``, ``_halfspace_into``) stay calls. A third thing helps most:
+:func:`borrowed`. The batch kernels of Algorithm 1 build their cones in views that
+carry no reference count, and read their arguments through such views; gdb breakpoints
+on ``NRT_incref`` then counted about 700 atomic increments per cube-palm-rough
+selection instead of 3,600, and a cold selection took 15–20 % less time.
 
 When kernels are compiled: loading the compiled kernels costs a process about
 0.5–1 s (numba's start-up, which imports scipy.linalg, then each cached kernel), while
@@ -236,8 +236,9 @@ def borrowed(a: Any) -> Any:
     * a borrowed view never leaves the kernel: it is not returned, nor stored in a
       result (nothing else would keep its memory).
 
-    ``tests/test_borrowed.py`` checks the view and that the batch kernels using it give
-    the same answers with freed memory overwritten (``MALLOC_PERTURB_``).
+    ``tests/test_borrowed.py`` checks the view, and that the batch kernels using it give
+    the same answers with freed memory unmapped or overwritten (glibc's malloc settings;
+    a missing :func:`keep_alive` then crashes the process).
     """
     return a
 
