@@ -368,7 +368,9 @@ def _analyze(
             slot[t - ne - nh] = pairs
             pairs += 1
     keep_alive(s)  # the scratch borrowed above, to its last use
-    packed, counts, offsets = _new_buffers(pairs)
+    packed_owned, counts, offsets = _new_buffers(pairs)
+    # packed through borrowed views (offsets are returned: owned outside the loop)
+    packed, counts_b, offsets_b = borrowed(packed_owned), borrowed(counts), borrowed(offsets)
     feasible = np.zeros(n, np.bool_)
     phi_g = np.zeros(n)
     owner = _work_owner(_work_rows(most))
@@ -379,14 +381,16 @@ def _analyze(
             continue
         i, j = m // nh, m % nh
         cm = _intersection_into(_halfspaces_of(env, i), _halfspaces_of(hand, j), w, tol)
-        packed = _pack(cm, packed, counts, offsets, k)
+        packed = _pack(cm, packed, counts_b, offsets_b, k)
         if cm.span.shape[0] > 0:
             feasible[m] = True
             # w.gens is free once C_m is built: it takes C_m's generators for Φ_g.
             buf = _fit(w.gens, 2 * cm.lineality.shape[0] + cm.rays.shape[0])
             phi_g[m] = _phi_g_into(_cone_at(env, i), _cone_at(hand, j), cm, buf, tol)
     keep_alive(owner)
-    return Analysis(slot, _packed_result(packed, counts, offsets), feasible, phi_g)
+    mode_cones = _packed_result(packed, counts, offsets)
+    keep_alive(packed_owned)  # a grown buffer replaced it in packed, or packed viewed it
+    return Analysis(slot, mode_cones, feasible, phi_g)
 
 
 @kernel

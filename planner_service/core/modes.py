@@ -466,8 +466,12 @@ def _group_data(rows: GroupRows, max_contacts: int, tol: float) -> GroupData:
         )
     )
     n = codes.shape[0]
-    wb, wc, wo = _new_buffers(n)
-    fb, fc, fo = _new_buffers(n)
+    wb_owned, wc, wo = _new_buffers(n)
+    fb_owned, fc, fo = _new_buffers(n)
+    # The packing reads and writes them through borrowed views (a view per _pack call
+    # otherwise); offsets are returned (_packed_result), so they stay owned outside the loop.
+    wb, wcb, wob = borrowed(wb_owned), borrowed(wc), borrowed(wo)
+    fb, fcb, fob = borrowed(fb_owned), borrowed(fc), borrowed(fo)
     k = codes.shape[1]
     owner = _work_owner(_work_rows(3 * k))
     w = _borrowed_work(owner)  # each cone is built in w, then packed
@@ -479,12 +483,15 @@ def _group_data(rows: GroupRows, max_contacts: int, tol: float) -> GroupData:
     for i in range(n):
         code = codes_b[i]
         n_edges = _edge_rows_into(edges, code, gens)
-        wb = _pack(_generated_cone(gens, n_edges, w, tol), wb, wc, wo, i)
+        wb = _pack(_generated_cone(gens, n_edges, w, tol), wb, wcb, wob, i)
         ns, ne = _face_planes_into(normal, tangent, code, raw)
-        fb = _pack(_halfspace_into(raw[:ns], raw[ns : ns + ne], w, tol), fb, fc, fo, i)
+        fb = _pack(_halfspace_into(raw[:ns], raw[ns : ns + ne], w, tol), fb, fcb, fob, i)
     keep_alive(owner)
     keep_alive(raw_owner)
-    return GroupData(codes, _packed_result(wb, wc, wo), _packed_result(fb, fc, fo))
+    wrench_cones, faces = _packed_result(wb, wc, wo), _packed_result(fb, fc, fo)
+    keep_alive(wb_owned)  # a grown buffer replaced it in wb, or wb viewed it to here
+    keep_alive(fb_owned)
+    return GroupData(codes, wrench_cones, faces)
 
 
 @kernel
