@@ -21,7 +21,7 @@ time instead; the steps a batch calls once per cone (``_generated_cone``,
 ``_intersection_into``, ``_halfspace_into``) stay calls. A third thing helps most:
 :func:`borrowed`. The batch kernels of Algorithm 1 build their cones in views that
 carry no reference count, and read their arguments through such views; gdb breakpoints
-on ``NRT_incref`` then counted about 700 atomic increments per cube-palm-rough
+on ``NRT_incref`` then counted about 570 atomic increments per cube-palm-rough
 selection instead of 3,600, and a cold selection took 15–20 % less time.
 
 When kernels are compiled: loading the compiled kernels costs a process about
